@@ -1,0 +1,138 @@
+"""The training recipe as one dataclass, read from a TOML file with `key=value` overrides.
+
+Defaults are the paper's recipe (section 4.5.1): Adam, lr 1e-3 with cosine annealing, weight decay
+1e-4, batch 32, gradient clipping at norm 1.0, up to 200 epochs, early stopping after 20 epochs
+without a better validation accuracy.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class DataSource:
+    """One dataset in the mix: `kind` is cornell | jacquard; `options` go to its loader."""
+
+    kind: str
+    root: str
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class TrainConfig:
+    arch: str = "cffgn"
+    model: dict[str, Any] = field(default_factory=dict)  # overrides of the architecture's config
+    data: list[DataSource] = field(default_factory=list)
+    out_dir: str = "runs/cffgn"
+    seed: int = 0
+    # Splits (SPEC.md): the test fold is held out entirely; validation is carved from the rest.
+    split: str = "image"  # image | object | none (train on everything but the validation subset)
+    folds: int = 5
+    fold: int = 0
+    val_fraction: float = 0.1
+    # Recipe.
+    epochs: int = 200
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    patience: int = 20
+    loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
+    augment: bool = True
+    input_size: int = 224
+    workers: int = 0
+    amp: bool = True  # mixed precision, CUDA only
+    max_batches_per_epoch: int = 0  # 0 = the whole training set; >0 caps an epoch (quick runs)
+    resume: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+SPLITS = ("image", "object", "none")
+LOSSES = ("smooth_l1", "mse")
+
+
+def _parse_value(text: str) -> Any:
+    """TOML literal if it parses (numbers, booleans, arrays), else the raw string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def config_from_dict(raw: dict[str, Any]) -> TrainConfig:
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise ValueError(f"unknown config keys {unknown}; known keys: {sorted(known)}")
+    raw = dict(raw)
+    sources = []
+    for i, item in enumerate(raw.pop("data", [])):
+        if isinstance(item, DataSource):
+            sources.append(item)
+            continue
+        item = dict(item)
+        if "kind" not in item or "root" not in item:
+            raise ValueError(f"data[{i}] needs 'kind' and 'root', got {sorted(item)}")
+        kind, root = item.pop("kind"), item.pop("root")
+        options = item.pop("options", {}) | item
+        sources.append(DataSource(kind=kind, root=str(root), options=options))
+    cfg = TrainConfig(data=sources, **raw)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: TrainConfig) -> None:
+    if cfg.split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {cfg.split!r}")
+    if cfg.loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {cfg.loss!r}")
+    if not 0 <= cfg.fold < cfg.folds:
+        raise ValueError(f"fold must be in [0, {cfg.folds}), got {cfg.fold}")
+    if not 0 < cfg.val_fraction < 1:
+        raise ValueError(f"val_fraction must be in (0, 1), got {cfg.val_fraction}")
+    if cfg.input_size % 32:
+        raise ValueError(f"input_size must be a multiple of 32, got {cfg.input_size}")
+    for name in ("epochs", "batch_size", "patience"):
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+    if not cfg.data:
+        raise ValueError("no dataset: add a [[data]] table (kind, root) to the config")
+
+
+def load_config(path: str | Path | None, overrides: list[str] = ()) -> TrainConfig:
+    """Read a TOML config (or the defaults) and apply `key=value` overrides (`data.0.root=DIR` too)."""
+    raw: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"config file not found: {path}")
+        try:
+            raw = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{path} is not valid TOML: {exc}") from None
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"override {item!r} is not key=value")
+        _set_path(raw, key.strip().split("."), _parse_value(value.strip()))
+    return config_from_dict(raw)
+
+
+def _set_path(raw: dict[str, Any], keys: list[str], value: Any) -> None:
+    target: Any = raw
+    for key in keys[:-1]:
+        if isinstance(target, list):
+            target = target[int(key)]
+        else:
+            target = target.setdefault(key, {})
+    last = keys[-1]
+    if isinstance(target, list):
+        target[int(last)] = value
+    else:
+        target[last] = value

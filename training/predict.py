@@ -1,0 +1,60 @@
+"""From a PyTorch model's four output maps to ranked grasps, and the top-1 accuracy on a dataset.
+
+The decoding itself is grasp.maps.decode, the same code the service runs on onnxruntime outputs.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from grasp.maps import GraspMaps, decode
+from grasp.metric import grasp_success
+from grasp.rectangle import Grasp
+
+
+def to_maps(outputs: tuple[torch.Tensor, ...]) -> list[GraspMaps]:
+    """(q, cos2, sin2, width) tensors of N x 1 x H x W -> one GraspMaps of float32 arrays per image."""
+    arrays = [o.detach().float().cpu().numpy()[:, 0] for o in outputs]
+    return [GraspMaps(*(a[i] for a in arrays)) for i in range(arrays[0].shape[0])]
+
+
+@torch.no_grad()
+def predict_grasps(model: torch.nn.Module, x: torch.Tensor, top_k: int = 1) -> list[list[Grasp]]:
+    model.eval()
+    return [decode(m, top_k=top_k) for m in to_maps(model(x))]
+
+
+@torch.no_grad()
+def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_size: int = 16,
+                   indices: list[int] | None = None) -> list[dict]:
+    """Per image: its index, the top-1 grasp (or None) and whether it is correct under the metric.
+
+    `dataset[i]` gives (x, targets, i) and `dataset.ground_truth(i)` the rectangles in x's pixels.
+    """
+    model.eval()
+    indices = list(range(len(dataset))) if indices is None else indices
+    results = []
+    for start in range(0, len(indices), batch_size):
+        chunk = indices[start : start + batch_size]
+        x = torch.stack([torch.as_tensor(dataset[i][0]) for i in chunk]).to(device)
+        for i, grasps in zip(chunk, predict_grasps(model, x)):
+            best = grasps[0] if grasps else None
+            ok = best is not None and grasp_success(best, dataset.ground_truth(i))
+            results.append({"index": i, "grasp": best, "correct": bool(ok)})
+    return results
+
+
+def accuracy_on(model: torch.nn.Module, dataset, device: torch.device, batch_size: int = 16,
+                rank: int = 0, world: int = 1) -> tuple[float, int]:
+    """Top-1 accuracy over `dataset`, sharded across a torchrun group and summed back."""
+    if dataset is None or len(dataset) == 0:
+        return 0.0, 0
+    mine = list(range(rank, len(dataset), world))
+    items = evaluate_items(model, dataset, device, batch_size, mine)
+    counts = np.array([sum(r["correct"] for r in items), len(items)], dtype=np.float64)
+    if world > 1:
+        t = torch.from_numpy(counts)
+        dist.all_reduce(t)
+        counts = t.numpy()
+    return float(counts[0] / max(counts[1], 1)), int(counts[1])

@@ -1,0 +1,252 @@
+"""Train a grasp network.
+
+    python -m training.train --config training/configs/cornell.toml [--set key=value ...]
+    torchrun --nproc_per_node 2 -m training.train --config ...      # DistributedDataParallel
+
+Writes into `out_dir`: best.pt/.json and last.pt/.json (state_dict + config, see
+training/checkpoint.py), state.pt (optimiser, scheduler and progress, for --resume) and
+metrics.jsonl (one line per epoch). Validation accuracy is the rectangle metric (SPEC.md) on the
+top-1 grasp of a validation subset carved from the training folds; the test fold is never seen.
+
+Loss: smooth L1 (Huber, beta 1) on each of the four maps, averaged over pixels and summed over
+maps, as in GR-ConvNet; `loss = "mse"` gives GG-CNN's choice. The targets are 0 away from the
+grasps, so the angle and width heads are also taught to stay quiet where Q is 0.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from torch.utils.data import DataLoader, DistributedSampler
+from tqdm import tqdm
+
+from grasp.constants import WIDTH_SCALE
+from training.checkpoint import save_checkpoint
+from training.config import TrainConfig, load_config
+from training.sources import build_split_datasets
+from training.model import build_model
+from training.predict import accuracy_on
+
+
+@dataclass
+class Runtime:
+    """Where this process runs: device, and its rank in a torchrun group (rank 0 alone writes)."""
+
+    device: torch.device
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        return self.world > 1
+
+
+def init_runtime() -> Runtime:
+    cuda = torch.cuda.is_available()
+    if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1:
+        dist.init_process_group(backend="nccl" if cuda else "gloo")
+        local = int(os.environ.get("LOCAL_RANK", 0))
+        device = torch.device("cuda", local) if cuda else torch.device("cpu")
+        if cuda:
+            torch.cuda.set_device(device)
+        return Runtime(device, dist.get_rank(), dist.get_world_size())
+    return Runtime(torch.device("cuda" if cuda else "cpu"))
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str) -> torch.Tensor:
+    """Sum over the four maps (q, cos2, sin2, width) of the per-map mean loss."""
+    fn = F.smooth_l1_loss if kind == "smooth_l1" else F.mse_loss
+    return sum(fn(p.float(), target[:, i : i + 1]) for i, p in enumerate(pred))
+
+
+def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
+    """The config stored next to the weights: enough to rebuild the model and to say how it was made."""
+    return {
+        "arch": cfg.arch,
+        "model": cfg.model,
+        "width_scale": WIDTH_SCALE,
+        "input_size": cfg.input_size,
+        "normalisation": "depth: inpaint, d - mean(d) clipped to [-1, 1]; rgb: rgb/255 - per-channel mean",
+        "channels": ["depth", "r", "g", "b"],
+        "training": cfg.to_dict(),
+        "data": [f"{d.kind}:{d.root}" for d in cfg.data],
+        **extra,
+    }
+
+
+def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
+    rt = rt or init_runtime()
+    seed_everything(cfg.seed)
+    out = Path(cfg.out_dir)
+    if rt.main:
+        out.mkdir(parents=True, exist_ok=True)
+
+    train_set, val_set, split_info = build_split_datasets(cfg)
+    sampler = DistributedSampler(train_set, rt.world, rt.rank, shuffle=True, seed=cfg.seed) if rt.distributed else None
+    loader = DataLoader(
+        train_set,
+        batch_size=cfg.batch_size,
+        shuffle=sampler is None,
+        sampler=sampler,
+        num_workers=cfg.workers,
+        drop_last=len(train_set) > cfg.batch_size * rt.world,
+        generator=torch.Generator().manual_seed(cfg.seed),
+        persistent_workers=cfg.workers > 0,
+    )
+
+    model = build_model(cfg.arch, **cfg.model).to(rt.device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=cfg.epochs)
+    state = {"epoch": 0, "best_accuracy": -1.0, "best_epoch": -1, "stale": 0}
+
+    state_path = out / "state.pt"
+    if cfg.resume and state_path.exists():
+        saved = torch.load(state_path, map_location=rt.device, weights_only=True)
+        model.load_state_dict(saved["model"])
+        optimiser.load_state_dict(saved["optimiser"])
+        scheduler.load_state_dict(saved["scheduler"])
+        state = saved["progress"]
+        torch.set_rng_state(saved["torch_rng"])
+        if rt.main:
+            print(f"resumed from {state_path} at epoch {state['epoch']}", file=sys.stderr)
+
+    net = torch.nn.parallel.DistributedDataParallel(model) if rt.distributed else model
+    use_amp = cfg.amp and rt.device.type == "cuda"
+    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+    log_path = out / "metrics.jsonl"
+
+    for epoch in range(state["epoch"], cfg.epochs):
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        if hasattr(train_set, "set_epoch"):
+            train_set.set_epoch(epoch)  # per-epoch augmentation, deterministic by seed
+        net.train()
+        started = time.perf_counter()
+        total, count = 0.0, 0
+        limit = cfg.max_batches_per_epoch or len(loader)
+        bar = tqdm(loader, total=min(limit, len(loader)), desc=f"epoch {epoch + 1}/{cfg.epochs}",
+                   disable=not rt.main, leave=False, file=sys.stderr)
+        for step, (x, y, _) in enumerate(bar):
+            if step >= limit:
+                break
+            x, y = x.to(rt.device, non_blocking=True), y.to(rt.device, non_blocking=True)
+            with torch.autocast(rt.device.type, dtype=amp_dtype, enabled=use_amp):
+                loss = grasp_loss(net(x), y, cfg.loss)
+            optimiser.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.unscale_(optimiser)
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+            scaler.step(optimiser)
+            scaler.update()
+            total += loss.item() * len(x)
+            count += len(x)
+            bar.set_postfix(loss=f"{total / count:.4f}")
+        scheduler.step()
+        train_loss = _mean_over_ranks(total, count, rt)
+
+        val_accuracy, val_n = accuracy_on(model, val_set, rt.device, batch_size=cfg.batch_size,
+                                          rank=rt.rank, world=rt.world)
+        improved = val_accuracy > state["best_accuracy"]
+        state["epoch"] = epoch + 1
+        if improved:
+            state.update(best_accuracy=val_accuracy, best_epoch=epoch + 1, stale=0)
+        else:
+            state["stale"] += 1
+        record = {
+            "epoch": epoch + 1,
+            "train_loss": round(train_loss, 6),
+            "val_accuracy": round(val_accuracy, 4),
+            "val_n": val_n,
+            "lr": scheduler.get_last_lr()[0],
+            "seconds": round(time.perf_counter() - started, 1),
+        }
+        if rt.main:
+            meta = {"metrics": record, "split": split_info}
+            if improved:
+                save_checkpoint(out / "best", model, checkpoint_config(cfg, meta))
+            save_checkpoint(out / "last", model, checkpoint_config(cfg, meta))
+            torch.save(
+                {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
+                 "scheduler": scheduler.state_dict(), "progress": state, "torch_rng": torch.get_rng_state()},
+                state_path,
+            )
+            with log_path.open("a") as fh:
+                fh.write(json.dumps(record) + "\n")
+            print(f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f} val_acc {val_accuracy:.3f} "
+                  f"(n={val_n}) best {state['best_accuracy']:.3f}@{state['best_epoch']} "
+                  f"{record['seconds']}s", file=sys.stderr, flush=True)
+        if state["stale"] >= cfg.patience:
+            if rt.main:
+                print(f"early stop: no better validation accuracy for {cfg.patience} epochs", file=sys.stderr)
+            break
+
+    summary = {"out_dir": str(out), "epochs_run": state["epoch"], "best_accuracy": state["best_accuracy"],
+               "best_epoch": state["best_epoch"], "split": split_info}
+    if rt.main:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if rt.distributed:
+        dist.barrier()
+    return summary
+
+
+def _mean_over_ranks(total: float, count: int, rt: Runtime) -> float:
+    if rt.distributed:
+        t = torch.tensor([total, float(count)], dtype=torch.float64)
+        dist.all_reduce(t)
+        total, count = t.tolist()
+    return total / max(count, 1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", help="TOML file (see training/configs/)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key, e.g. --set epochs=2 --set data.0.root=DIR")
+    parser.add_argument("--resume", action="store_true", help="continue from out_dir/state.pt")
+    parser.add_argument("--all-folds", action="store_true",
+                        help="train one model per test fold into out_dir/fold<k> (for the 5-fold tables)")
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.set + (["resume=true"] if args.resume else []))
+        folds = range(cfg.folds) if args.all_folds else [cfg.fold]
+        base = cfg.out_dir
+        rt = init_runtime()
+        for fold in folds:
+            if args.all_folds:
+                cfg.fold, cfg.out_dir = fold, str(Path(base) / f"fold{fold}")
+            summary = train(cfg, rt)
+            if rt.main:
+                print(json.dumps(summary))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
