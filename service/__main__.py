@@ -1,0 +1,28 @@
+"""`python -m service`: serve the app with uvicorn (settings from the environment, see service/settings.py)."""
+from __future__ import annotations
+
+import sys
+
+import uvicorn
+
+from service.app import create_app
+from service.settings import Settings
+
+
+def main() -> int:
+    try:
+        settings = Settings.from_env()
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if not settings.model_path.is_file():
+        print(f"error: model file not found: {settings.model_path} (set CFFGN_MODEL to an exported .onnx file)",
+              file=sys.stderr)
+        return 2
+    # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,258 @@
+"""The FastAPI app: thin routes over the pipeline; ``create_app(settings)`` builds one.
+
+The model runner is loaded and warmed up once by the lifespan and kept in ``app.state``; routes
+get it (and the settings) through ``Depends``. Every failure a client can cause is a JSON
+``{"error": CODE, "detail": MESSAGE}`` with a 4xx status.
+"""
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import secrets
+from contextlib import asynccontextmanager
+from functools import partial
+from typing import Annotated
+
+import anyio
+from fastapi import APIRouter, Depends, FastAPI, Query, Request, Security
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from fastapi.security import APIKeyHeader
+from pydantic import ValidationError
+from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+
+from service.errors import ServiceError, bad_request, unprocessable, unsupported
+from service.limits import BodyLimitMiddleware
+from service.metrics import Metrics, MetricsMiddleware
+from service.pipeline import handle_grasp
+from service.runner import GraspRunner
+from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,
+                             Readiness)
+from service.settings import Settings
+
+API_KEY_HEADER = "X-API-Key"
+IMAGE_PARTS = ("rgb", "depth")
+ERROR_RESPONSES = {
+    status: {"model": ErrorResponse, "description": description}
+    for status, description in [
+        (400, "Malformed request: missing part, undecodable or truncated image, bad base64 or JSON."),
+        (401, "Missing or wrong API key (only when the service has one)."),
+        (413, "Body over the size limit, or an image over the pixel limit."),
+        (415, "Unsupported content type or image format."),
+        (422, "Invalid parameter, wrong channels or bit depth, size mismatch, ROI outside the image, no valid depth."),
+    ]
+}
+GRASP_REQUEST_BODY = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": list(IMAGE_PARTS),
+                "properties": {
+                    "rgb": {"type": "string", "format": "binary", "description": "PNG or JPEG, 8-bit, 3 channels."},
+                    "depth": {"type": "string", "format": "binary",
+                              "description": "16-bit PNG, float32 TIFF (metres) or .npy (float32 metres / uint16)."},
+                },
+            },
+        },
+        "application/json": {"schema": GraspJSONRequest.model_json_schema()},
+    },
+}
+
+
+def error_response(status: int, code: str, detail: str, headers: dict | None = None) -> JSONResponse:
+    return JSONResponse({"error": code, "detail": detail}, status_code=status, headers=headers)
+
+
+def _validation_message(errors) -> str:
+    parts = []
+    for error in errors:
+        location = ".".join(str(p) for p in error.get("loc", ()) if p not in ("query", "body"))
+        message = error.get("msg", "invalid")
+        parts.append(f"{location}: {message}" if location else message)
+    return "; ".join(parts)
+
+
+# ----------------------------------------------------------------- dependencies
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_runner(request: Request) -> GraspRunner:
+    runner = getattr(request.app.state, "runner", None)
+    if runner is None or not runner.warm:
+        raise ServiceError(503, "not_ready", "the model is not loaded yet")
+    return runner
+
+
+api_key_header = APIKeyHeader(name=API_KEY_HEADER, auto_error=False,
+                              description="Needed only when the service runs with CFFGN_API_KEY set.")
+
+
+def require_api_key(settings: Annotated[Settings, Depends(get_settings)],
+                    key: Annotated[str | None, Security(api_key_header)] = None) -> None:
+    if settings.api_key and not (key and secrets.compare_digest(key.encode(), settings.api_key.encode())):
+        raise ServiceError(401, "unauthorized", f"a valid {API_KEY_HEADER} header is required")
+
+
+# ----------------------------------------------------------------- reading the request
+async def _multipart_images(request: Request) -> tuple[bytes, bytes]:
+    try:
+        form = await request.form(max_files=len(IMAGE_PARTS), max_fields=16)
+    except StarletteHTTPException as error:
+        raise bad_request("invalid_multipart", f"the multipart body cannot be parsed: {error.detail}") from None
+    images = []
+    for part in IMAGE_PARTS:
+        value = form.get(part)
+        if value is None:
+            raise bad_request("missing_part", f"multipart part '{part}' is missing (send files 'rgb' and 'depth')")
+        if not isinstance(value, UploadFile):
+            raise bad_request("missing_part", f"multipart part '{part}' must be a file, not a text field")
+        images.append(await value.read())
+    await form.close()
+    return images[0], images[1]
+
+
+def _base64(value: str, part: str) -> bytes:
+    if value.startswith("data:") and "," in value:  # tolerate a data URL
+        value = value.split(",", 1)[1]
+    try:
+        return base64.b64decode(value, validate=True)
+    except (binascii.Error, ValueError):
+        raise bad_request("invalid_base64", f"'{part}' is not valid base64") from None
+
+
+async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, bytes, GraspOptions]:
+    try:
+        document = json.loads(await request.body())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise bad_request("invalid_json", f"the body is not valid JSON: {error}") from None
+    if not isinstance(document, dict):
+        raise bad_request("invalid_json", "the JSON body must be an object with fields 'rgb' and 'depth'")
+    missing = [part for part in IMAGE_PARTS if part not in document]
+    if missing:
+        raise bad_request("missing_part", f"JSON field(s) {', '.join(missing)} missing (base64 of the images)")
+    # Parameters may come in the query string too; the JSON body's win.
+    merged = {**query.model_dump(exclude_unset=True), **document}
+    try:
+        parsed = GraspJSONRequest.model_validate(merged)
+    except ValidationError as error:
+        raise unprocessable("invalid_parameter", _validation_message(error.errors())) from None
+    options = GraspOptions.model_validate(parsed.model_dump(exclude={"rgb", "depth"}, exclude_unset=True))
+    return _base64(parsed.rgb, "rgb"), _base64(parsed.depth, "depth"), options
+
+
+# ----------------------------------------------------------------- routes
+router = APIRouter()
+
+
+@router.get("/health", response_model=Health, tags=["operations"], summary="The process is alive")
+def health() -> Health:
+    return Health()
+
+
+@router.get("/ready", response_model=Readiness, tags=["operations"], summary="The model is loaded and warm",
+            responses={503: {"model": Readiness, "description": "Not ready yet."}})
+def ready(request: Request):
+    runner = getattr(request.app.state, "runner", None)
+    if runner is None or not runner.warm:
+        return JSONResponse(Readiness(ready=False).model_dump(), status_code=503)
+    return Readiness(ready=True, model=runner.info.name)
+
+
+@router.get("/metrics", tags=["operations"], summary="Prometheus metrics",
+            response_class=Response, responses={200: {"content": {"text/plain": {}}}})
+def metrics(request: Request) -> Response:
+    store: Metrics = request.app.state.metrics
+    return Response(store.render(), media_type=store.content_type)
+
+
+@router.get("/model", response_model=ModelDetails, tags=["model"], summary="The loaded ONNX model and its metadata",
+            dependencies=[Depends(require_api_key)], responses={401: ERROR_RESPONSES[401]})
+def model(runner: Annotated[GraspRunner, Depends(get_runner)]) -> ModelDetails:
+    info = runner.info
+    return ModelDetails(name=info.name, version=info.version, sha256=info.sha256, metadata=info.metadata,
+                        inputs=info.inputs, outputs=info.outputs)
+
+
+@router.post("/grasp", response_model=GraspResponse, tags=["grasp"], summary="Detect grasps in an RGB-D image",
+             dependencies=[Depends(require_api_key)], responses=ERROR_RESPONSES,
+             openapi_extra={"requestBody": GRASP_REQUEST_BODY})
+async def grasp(request: Request, options: Annotated[GraspOptions, Query()],
+                runner: Annotated[GraspRunner, Depends(get_runner)],
+                settings: Annotated[Settings, Depends(get_settings)]) -> GraspResponse:
+    """Send `rgb` and `depth` as multipart files (parameters in the query string), or as base64
+    fields of a JSON body (parameters as fields). Pixel values come back in the image as sent."""
+    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    try:
+        if content_type == "multipart/form-data":
+            rgb, depth = await _multipart_images(request)
+        elif content_type == "application/json":
+            rgb, depth, options = await _json_request(request, options)
+        else:
+            raise unsupported("unsupported_media_type",
+                              f"Content-Type must be multipart/form-data or application/json, got '{content_type}'")
+    except ClientDisconnect:
+        raise bad_request("client_disconnected", "the request body ended early") from None
+    work = partial(handle_grasp, runner, rgb, depth, options, settings.max_pixels)
+    response = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
+    request.app.state.metrics.observe_stages(response.timing_ms.model_dump())
+    return response
+
+
+# ----------------------------------------------------------------- the app
+def _install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ServiceError)
+    async def service_error(request: Request, error: ServiceError):
+        headers = {"WWW-Authenticate": API_KEY_HEADER} if error.status == 401 else None
+        return error_response(error.status, error.code, error.detail, headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, error: RequestValidationError):
+        return error_response(422, "invalid_parameter", _validation_message(error.errors()))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, error: StarletteHTTPException):
+        code = {404: "not_found", 405: "method_not_allowed"}.get(error.status_code, f"http_{error.status_code}")
+        return error_response(error.status_code, code, str(error.detail), getattr(error, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def unexpected_error(request: Request, error: Exception):
+        # A bug of ours, never a client's fault; still JSON, and without the traceback.
+        return error_response(500, "internal_error", f"unexpected {type(error).__name__}")
+
+
+def create_app(settings: Settings | None = None, runner: GraspRunner | None = None) -> FastAPI:
+    """The service; ``runner`` lets a caller share an already loaded model (tests, several apps)."""
+    settings = settings or Settings.from_env()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        app.state.limiter = anyio.CapacityLimiter(settings.workers)
+        if app.state.runner is None:
+            loaded = await anyio.to_thread.run_sync(GraspRunner, settings.model_path, settings.threads)
+            await anyio.to_thread.run_sync(loaded.warm_up)
+            app.state.runner = loaded
+        elif not app.state.runner.warm:
+            await anyio.to_thread.run_sync(app.state.runner.warm_up)
+        yield
+
+    app = FastAPI(
+        title="CFFGN grasp service",
+        version="1.0.0",
+        summary="Planar grasp detection from RGB-D images (CFFGN, Li & Zheng, Sensors 2024), on CPU.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.runner = runner
+    app.state.metrics = Metrics()
+    app.include_router(router)
+    _install_error_handlers(app)
+    # Added last = outermost: metrics see everything, the body limit runs before any route reads.
+    app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, known_paths=lambda: app.openapi()["paths"])
+    return app

@@ -1,0 +1,28 @@
+"""The one error type a request can fail with; the app renders it as {"error": CODE, "detail": MESSAGE}."""
+from __future__ import annotations
+
+
+class ServiceError(Exception):
+    """A client's request cannot be served: HTTP status, a stable machine-readable code, a human message."""
+
+    def __init__(self, status: int, code: str, detail: str):
+        super().__init__(detail)
+        self.status = status
+        self.code = code
+        self.detail = detail
+
+
+def bad_request(code: str, detail: str) -> ServiceError:
+    return ServiceError(400, code, detail)
+
+
+def unprocessable(code: str, detail: str) -> ServiceError:
+    return ServiceError(422, code, detail)
+
+
+def unsupported(code: str, detail: str) -> ServiceError:
+    return ServiceError(415, code, detail)
+
+
+def too_large(code: str, detail: str) -> ServiceError:
+    return ServiceError(413, code, detail)

@@ -1,0 +1,72 @@
+"""Prometheus metrics, one registry per app (no process-global state): requests by route and
+status, request latency per route, and the latency of each processing stage of POST /grasp."""
+from __future__ import annotations
+
+import time
+
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
+STAGES = ("decode", "preprocess", "inference", "postprocess", "total")
+UNMATCHED_ROUTE = "unmatched"  # keeps the label set small whatever paths clients try
+
+
+class Metrics:
+    content_type = CONTENT_TYPE_LATEST
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.requests = Counter("cffgn_requests", "HTTP requests by route and status.",
+                                ["route", "method", "status"], registry=self.registry)
+        self.latency = Histogram("cffgn_request_latency_seconds", "HTTP request latency by route.",
+                                 ["route"], buckets=LATENCY_BUCKETS, registry=self.registry)
+        self.stages = Histogram("cffgn_stage_latency_seconds", "POST /grasp latency of each processing stage.",
+                                ["stage"], buckets=LATENCY_BUCKETS, registry=self.registry)
+        self.grasps = Counter("cffgn_grasps", "Grasps returned.", registry=self.registry)
+
+    def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
+        self.requests.labels(route=route, method=method, status=str(status)).inc()
+        self.latency.labels(route=route).observe(seconds)
+
+    def observe_stages(self, timing_ms: dict[str, float]) -> None:
+        for stage in STAGES:
+            if stage in timing_ms:
+                self.stages.labels(stage=stage).observe(timing_ms[stage] / 1000)
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
+
+
+class MetricsMiddleware:
+    """Pure ASGI middleware, outermost, so it also counts the 413s the body limit answers itself."""
+
+    def __init__(self, app, metrics: Metrics, known_paths=None):
+        self.app = app
+        self.metrics = metrics
+        self.known_paths = known_paths  # a callable giving the app's paths, asked only when needed
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        status = 500
+        start = time.perf_counter()
+
+        async def send_and_record(message):
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_and_record)
+        finally:
+            self.metrics.observe_request(self._route(scope), scope["method"], status, time.perf_counter() - start)
+
+    def _route(self, scope) -> str:
+        route = scope.get("route")
+        if route is not None and getattr(route, "path", None):
+            return route.path
+        path = scope.get("path", "")
+        return path if self.known_paths is not None and path in self.known_paths() else UNMATCHED_ROUTE

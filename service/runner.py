@@ -1,0 +1,176 @@
+"""The model runner: one onnxruntime session (CPU), the ROI/size handling around it, decoding.
+
+A request's region of interest (ROI, in pixels of the image as sent) is cropped at native
+resolution, resized so that its longer side is ``size`` (aspect kept), turned into the network
+input by ``grasp.inputs.make_input`` (the function training uses), zero-padded to multiples of 32
+(zero is the mean of every normalised channel) and run. The maps are cropped back to the unpadded
+region, decoded by ``grasp.maps.decode``, and the grasps mapped back through the resize and the
+crop into the image's own pixels.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+from grasp.constants import CROP_SIZE, DECODE_MIN_DISTANCE, DECODE_THRESHOLD, SIZE_MULTIPLE, WIDTH_SCALE
+from grasp.inputs import hole_mask, make_input
+from grasp.maps import GraspMaps, SmoothedMaps, decode, smooth
+from grasp.rectangle import Grasp
+from service.errors import unprocessable
+
+OUTPUT_NAMES = ("q", "cos2", "sin2", "width")
+
+
+@dataclass(frozen=True)
+class Roi:
+    """A rectangle of the image as sent: top-left corner (x, y), width w and height h, in pixels."""
+
+    x: int
+    y: int
+    w: int
+    h: int
+
+    @classmethod
+    def default(cls, width: int, height: int, side: int = CROP_SIZE) -> "Roi":
+        """The centred ``side`` x ``side`` square (clipped to the image where it is smaller)."""
+        w, h = min(side, width), min(side, height)
+        return cls((width - w) // 2, (height - h) // 2, w, h)
+
+    def check_inside(self, width: int, height: int) -> None:
+        if self.w <= 0 or self.h <= 0:
+            raise unprocessable("invalid_roi", f"roi {self.as_list()} must have a positive width and height")
+        if self.x < 0 or self.y < 0 or self.x + self.w > width or self.y + self.h > height:
+            raise unprocessable(
+                "invalid_roi",
+                f"roi {self.as_list()} (x, y, w, h) does not lie inside the {width} x {height} image",
+            )
+
+    def as_list(self) -> list[int]:
+        return [self.x, self.y, self.w, self.h]
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    name: str
+    version: str
+    sha256: str
+    metadata: dict[str, str]
+    inputs: list[dict]
+    outputs: list[dict]
+
+
+@dataclass
+class Prediction:
+    """Grasps in the image's own pixels, the smoothed maps over the ROI (network resolution) and timings."""
+
+    grasps: list[Grasp]
+    maps: SmoothedMaps
+    roi: Roi
+    scale: tuple[float, float]  # network pixels per image pixel, (x, y)
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+def network_shape(roi: Roi, size: int) -> tuple[int, int]:
+    """(height, width) the ROI is resized to: longer side ``size``, aspect kept (at least 1 pixel)."""
+    factor = size / max(roi.w, roi.h)
+    return max(1, round(roi.h * factor)), max(1, round(roi.w * factor))
+
+
+def padded(length: int) -> int:
+    return int(math.ceil(length / SIZE_MULTIPLE) * SIZE_MULTIPLE)
+
+
+def back_to_image(roi: Roi, scale: tuple[float, float]) -> np.ndarray:
+    """2 x 3 affine from network pixels to image pixels (cv2.resize's pixel-centre convention)."""
+    sx, sy = scale
+    return np.array([[1 / sx, 0.0, roi.x + 0.5 / sx - 0.5], [0.0, 1 / sy, roi.y + 0.5 / sy - 0.5]])
+
+
+def _resized(image: np.ndarray, shape: tuple[int, int], interpolation: int) -> np.ndarray:
+    if image.shape[:2] == shape:
+        return image
+    return cv2.resize(image, (shape[1], shape[0]), interpolation=interpolation)
+
+
+class GraspRunner:
+    """Owns the onnxruntime session; ``predict`` is safe to call from many threads at once."""
+
+    def __init__(self, model_path: Path | str, threads: int = 0):
+        path = Path(model_path)
+        if not path.is_file():
+            raise FileNotFoundError(f"model file not found: {path} (set CFFGN_MODEL to an exported .onnx file)")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        content = path.read_bytes()
+        self.session = ort.InferenceSession(content, sess_options=options, providers=["CPUExecutionProvider"])
+        self.input_name = self.session.get_inputs()[0].name
+        names = [o.name for o in self.session.get_outputs()]
+        self.output_names = list(OUTPUT_NAMES) if set(OUTPUT_NAMES) <= set(names) else names[:4]
+        if len(self.output_names) != 4:
+            raise ValueError(f"{path}: expected 4 outputs (q, cos2, sin2, width), the model has {names}")
+        meta = self.session.get_modelmeta()
+        metadata = dict(meta.custom_metadata_map)
+        scale = float(metadata.get("width_scale", WIDTH_SCALE))
+        if scale != WIDTH_SCALE:
+            raise ValueError(f"{path}: width_scale {scale} differs from this service's {WIDTH_SCALE}")
+        self.info = ModelInfo(
+            name=metadata.get("name") or meta.graph_name or path.stem,
+            version=metadata.get("version") or str(meta.version),
+            sha256=hashlib.sha256(content).hexdigest(),
+            metadata=metadata,
+            inputs=[{"name": i.name, "shape": [str(d) for d in i.shape], "type": i.type} for i in self.session.get_inputs()],
+            outputs=[{"name": o.name, "shape": [str(d) for d in o.shape], "type": o.type} for o in self.session.get_outputs()],
+        )
+        self.warm = False
+
+    def warm_up(self, size: int = CROP_SIZE) -> None:
+        """One inference at the default size, so the first request does not pay for the session's set-up."""
+        self.infer(np.zeros((4, size, size), np.float32))
+        self.warm = True
+
+    def infer(self, tensor: np.ndarray) -> GraspMaps:
+        """Maps for one ``4 x H x W`` input (H, W multiples of 32)."""
+        outputs = self.session.run(self.output_names, {self.input_name: tensor[None]})
+        return GraspMaps(*(np.asarray(o, np.float32).reshape(tensor.shape[1:]) for o in outputs))
+
+    def predict(self, rgb: np.ndarray, depth: np.ndarray, roi: Roi, size: int, top_k: int = 1) -> Prediction:
+        """Grasps for ``rgb`` (uint8 H x W x 3) and ``depth`` (float32 metres) inside ``roi``, best first."""
+        timing: dict[str, float] = {}
+        start = time.perf_counter()
+        rgb_crop = rgb[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
+        depth_crop = depth[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
+        if hole_mask(depth_crop).all():
+            raise unprocessable("no_valid_depth", f"depth has no valid pixel (> 0 and finite) inside roi {roi.as_list()}")
+        shape = network_shape(roi, size)
+        scale = (shape[1] / roi.w, shape[0] / roi.h)
+        shrinking = shape[0] < roi.h
+        tensor = make_input(
+            _resized(rgb_crop, shape, cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR),
+            _resized(depth_crop, shape, cv2.INTER_NEAREST),  # nearest: holes stay holes for the inpainting
+        )
+        full = np.zeros((4, padded(shape[0]), padded(shape[1])), np.float32)
+        full[:, :shape[0], :shape[1]] = tensor
+        timing["preprocess"] = (time.perf_counter() - start) * 1000
+
+        start = time.perf_counter()
+        raw = self.infer(full)
+        timing["inference"] = (time.perf_counter() - start) * 1000
+
+        start = time.perf_counter()
+        crop = GraspMaps(*(m[:shape[0], :shape[1]] for m in (raw.q, raw.cos2, raw.sin2, raw.width)))
+        min_distance = max(1, round(DECODE_MIN_DISTANCE * size / CROP_SIZE))
+        found = decode(crop, top_k=top_k, min_distance=min_distance, threshold=DECODE_THRESHOLD)
+        affine = back_to_image(roi, scale)
+        grasps = [g.transformed(affine) for g in found]
+        maps = smooth(crop)
+        timing["postprocess"] = (time.perf_counter() - start) * 1000
+        return Prediction(grasps=grasps, maps=maps, roi=roi, scale=scale, timing_ms=timing)

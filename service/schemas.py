@@ -1,0 +1,207 @@
+"""Request and response models of the HTTP API (they also write the OpenAPI spec)."""
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+MAPS_ENCODING = "float16-base64"
+ROI_PATTERN = r"^\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*$"
+MAX_SIZE = 2048
+TRANSFORM_TOLERANCE = 1e-3  # how far from a rigid transform camera_to_base may be (rounding in clients' files)
+
+
+def _numbers(value, count: int, name: str) -> list[float]:
+    """A list of ``count`` finite numbers from a JSON list or a comma-separated string."""
+    if isinstance(value, str):
+        parts = [p for p in value.replace(";", ",").split(",") if p.strip()]
+        try:
+            numbers = [float(p) for p in parts]
+        except ValueError:
+            raise ValueError(f"{name} must be {count} comma-separated numbers, got {value!r}") from None
+    else:
+        numbers = [float(v) for v in value]
+    if len(numbers) != count:
+        raise ValueError(f"{name} must have {count} numbers, got {len(numbers)}")
+    if not all(np.isfinite(numbers)):
+        raise ValueError(f"{name} must contain finite numbers only")
+    return numbers
+
+
+def parse_roi(value) -> tuple[int, int, int, int] | None:
+    if value is None:
+        return None
+    numbers = _numbers(value, 4, "roi")
+    if any(n != int(n) or n < 0 for n in numbers):
+        raise ValueError(f"roi must be 4 non-negative integers x,y,w,h, got {numbers}")
+    x, y, w, h = (int(n) for n in numbers)
+    if w == 0 or h == 0:
+        raise ValueError("roi width and height must be positive")
+    return x, y, w, h
+
+
+def parse_transform(value) -> np.ndarray | None:
+    """A 4 x 4 rigid camera-to-base transform from 16 row-major numbers."""
+    if value is None:
+        return None
+    matrix = np.array(_numbers(value, 16, "camera_to_base"), dtype=np.float64).reshape(4, 4)
+    if not np.allclose(matrix[3], [0, 0, 0, 1], atol=1e-9):
+        raise ValueError(f"camera_to_base's last row must be 0,0,0,1, got {matrix[3].tolist()}")
+    rotation = matrix[:3, :3]
+    if not np.allclose(rotation @ rotation.T, np.eye(3), atol=TRANSFORM_TOLERANCE) or np.linalg.det(rotation) < 0:
+        raise ValueError("camera_to_base's upper-left 3 x 3 must be a rotation (orthonormal, determinant +1)")
+    return matrix
+
+
+class GraspOptions(BaseModel):
+    """The parameters of POST /grasp: the query string (multipart uploads) or fields of the JSON body."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    roi: str | None = Field(
+        None, pattern=ROI_PATTERN, examples=["208,128,224,224"],
+        description="x,y,w,h in pixels of the image as sent; default the centred 224 x 224 square.",
+    )
+    size: int = Field(224, ge=32, le=MAX_SIZE, multiple_of=32,
+                      description="The ROI's longer side is scaled to this many pixels (aspect kept).")
+    top_k: int = Field(1, ge=1, le=50, description="How many grasps to return at most, best first.")
+    maps: Literal["none", "float16-base64"] = Field(
+        MAPS_ENCODING, description="'none' to leave the maps out of the response.")
+    depth_scale: float = Field(0.001, gt=0, le=1000,
+                               description="Metres per unit of integer depth (16-bit PNG, uint16 .npy/TIFF).")
+    fx: float | None = Field(None, gt=0, description="Focal length in pixels (x), of the image as sent.")
+    fy: float | None = Field(None, gt=0, description="Focal length in pixels (y).")
+    cx: float | None = Field(None, ge=-1e6, le=1e6, description="Principal point, pixels (x).")
+    cy: float | None = Field(None, ge=-1e6, le=1e6, description="Principal point, pixels (y).")
+    camera_to_base: str | None = Field(
+        None, examples=["1,0,0,0.5,0,1,0,0,0,0,1,0.8,0,0,0,1"],
+        description="16 comma-separated numbers, the row-major 4 x 4 camera-to-robot-base transform "
+                    "(needs the intrinsics).",
+    )
+
+    @field_validator("roi")
+    @classmethod
+    def _roi(cls, value):
+        parse_roi(value)
+        return value
+
+    @field_validator("camera_to_base")
+    @classmethod
+    def _transform(cls, value):
+        parse_transform(value)
+        return value
+
+    @model_validator(mode="after")
+    def _camera(self):
+        given = [name for name in ("fx", "fy", "cx", "cy") if getattr(self, name) is not None]
+        if given and len(given) != 4:
+            raise ValueError(f"camera intrinsics need all of fx, fy, cx, cy; got only {', '.join(given)}")
+        if self.camera_to_base is not None and not given:
+            raise ValueError("camera_to_base needs the camera intrinsics fx, fy, cx, cy")
+        return self
+
+    @property
+    def roi_box(self) -> tuple[int, int, int, int] | None:
+        return parse_roi(self.roi)
+
+    @property
+    def transform(self) -> np.ndarray | None:
+        return parse_transform(self.camera_to_base)
+
+    @property
+    def has_intrinsics(self) -> bool:
+        return self.fx is not None
+
+
+class GraspJSONRequest(GraspOptions):
+    """POST /grasp with a JSON body: both images base64-encoded, the parameters as fields."""
+
+    rgb: str = Field(description="Base64 of the PNG or JPEG colour image (8-bit, 3 channels).")
+    depth: str = Field(description="Base64 of the depth: 16-bit PNG, float32 TIFF (metres) or .npy.")
+    roi: str | list[int] | None = Field(None, examples=[[208, 128, 224, 224]],
+                                        description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent.")
+    camera_to_base: str | list[float] | None = Field(
+        None, description="16 numbers, the row-major 4 x 4 camera-to-robot-base transform.")
+
+
+class CameraPose(BaseModel):
+    position: list[float] = Field(description="x, y, z in metres in the camera's optical frame (x right, y down, z forward).")
+    yaw: float = Field(description="Rotation of the opening axis about the optical axis, radians.")
+    opening: float = Field(description="Gripper opening in metres.")
+    depth: float = Field(description="The robust depth (metres) the position was computed from.")
+
+
+class BasePose(BaseModel):
+    position: list[float] = Field(description="x, y, z in metres in the robot's base frame.")
+    quaternion: list[float] = Field(description="Orientation x, y, z, w in the robot's base frame.")
+
+
+class GraspResult(BaseModel):
+    x: float = Field(description="Centre column, pixels of the image as sent.")
+    y: float = Field(description="Centre row, pixels of the image as sent.")
+    angle: float = Field(description="Opening axis, radians in [-pi/2, pi/2), counter-clockwise as seen.")
+    length: float = Field(description="Gripper opening, pixels.")
+    width: float = Field(description="Jaw size, pixels.")
+    quality: float = Field(description="Grasp quality in [0, 1].")
+    corners: list[list[float]] = Field(description="The rectangle's 4 corners [x, y]; corner 0 -> 1 is the opening axis.")
+    camera: CameraPose | None = Field(None, description="With intrinsics: the grasp in the camera frame.")
+    base: BasePose | None = Field(None, description="With camera_to_base: the grasp in the robot's base frame.")
+
+
+class MapsResult(BaseModel):
+    encoding: str = Field(MAPS_ENCODING, description="Base64 of little-endian float16 values, row-major.")
+    dtype: str = "<f2"
+    shape: list[int] = Field(description="[rows, columns] of each map (the ROI at network resolution).")
+    roi: list[int] = Field(description="[x, y, w, h] the maps cover, in pixels of the image as sent.")
+    scale: list[float] = Field(description="Map pixels per image pixel, [x, y].")
+    q: str = Field(description="Smoothed grasp quality in [0, 1].")
+    angle: str = Field(description="Grasp angle, radians.")
+    width: str = Field(description="Gripper opening in pixels of the image as sent.")
+
+
+class Timing(BaseModel):
+    decode: float
+    preprocess: float
+    inference: float
+    postprocess: float
+    total: float
+
+
+class ModelSummary(BaseModel):
+    name: str
+    version: str
+    sha256: str = Field(description="sha256 of the ONNX file the service loaded.")
+
+
+class GraspResponse(BaseModel):
+    grasps: list[GraspResult] = Field(description="Best first; empty when no grasp is above the quality threshold.")
+    maps: MapsResult | None
+    timing_ms: Timing
+    model: ModelSummary
+
+
+class TensorDescription(BaseModel):
+    name: str
+    shape: list[str]
+    type: str
+
+
+class ModelDetails(ModelSummary):
+    metadata: dict[str, str] = Field(description="The ONNX model's metadata properties.")
+    inputs: list[TensorDescription]
+    outputs: list[TensorDescription]
+
+
+class ErrorResponse(BaseModel):
+    error: str = Field(description="A stable machine-readable code, e.g. 'size_mismatch'.")
+    detail: str = Field(description="What is wrong, for a person.")
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class Readiness(BaseModel):
+    ready: bool
+    model: str | None = None
