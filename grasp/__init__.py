@@ -1,0 +1,1 @@
+"""Grasp geometry shared by training, export and the service (numpy + OpenCV only, no torch)."""

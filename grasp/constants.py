@@ -10,3 +10,11 @@ WIDTH_SCALE = 150.0
 CHANNELS = ("depth", "r", "g", "b")
 SIZE_MULTIPLE = 32
 CROP_SIZE = 224
+
+# Rectangle metric thresholds (SPEC "Evaluation").
+IOU_THRESHOLD = 0.25
+ANGLE_THRESHOLD_DEG = 30.0
+
+# Decoding defaults (SPEC "Output maps", at 224 x 224).
+DECODE_MIN_DISTANCE = 20
+DECODE_THRESHOLD = 0.2

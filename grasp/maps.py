@@ -1,0 +1,220 @@
+"""Output maps: training targets and decoding (SPEC "Output maps").
+
+``GraspMaps`` holds four float32 ``H x W`` maps: ``q`` in [0, 1], ``cos2`` / ``sin2`` =
+cos / sin of twice the grasp angle, and ``width`` = opening in pixels / ``WIDTH_SCALE``.
+
+* ``draw_targets`` rasterises ground-truth grasps: each rectangle's middle third along the opening
+  axis (length/3 x full jaw size) gets Q = 1, its angle and its opening; later rectangles overwrite
+  earlier ones where they overlap.
+* ``smooth`` blurs the network outputs (sigma 2 on Q, sigma 2 on cos/sin *before* atan2, sigma 1
+  on width) and returns ``(q, angle, length_px)``.
+* ``decode`` returns the grasps at the local maxima of the smoothed Q, at least ``min_distance``
+  pixels apart, above ``threshold``, best first; ``[]`` when no pixel is above the threshold.
+  A decoded grasp's jaw size (``width``) is ``length / 2``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import cv2
+import numpy as np
+
+from grasp.constants import DECODE_MIN_DISTANCE, DECODE_THRESHOLD, WIDTH_SCALE
+from grasp.rectangle import Grasp
+
+MAP_NAMES = ("q", "cos2", "sin2", "width")
+#: Q values within this of a peak's value form its summit (see find_peaks).
+PEAK_TOLERANCE = 0.1
+
+
+@dataclass(frozen=True)
+class GraspMaps:
+    """The four grasp maps, float32 ``H x W`` each (converted on construction)."""
+
+    q: np.ndarray
+    cos2: np.ndarray
+    sin2: np.ndarray
+    width: np.ndarray
+
+    def __post_init__(self) -> None:
+        shape = None
+        for name in MAP_NAMES:
+            arr = np.asarray(getattr(self, name))
+            if arr.ndim != 2:
+                raise ValueError(f"GraspMaps.{name} must be 2-D (H x W), got shape {arr.shape}")
+            if shape is not None and arr.shape != shape:
+                raise ValueError(f"GraspMaps.{name} has shape {arr.shape}, expected {shape} like q")
+            shape = arr.shape
+            object.__setattr__(self, name, np.ascontiguousarray(arr, dtype=np.float32))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.q.shape
+
+    @classmethod
+    def from_array(cls, array) -> "GraspMaps":
+        """From a ``4 x H x W`` (or ``1 x 4 x H x W`` / four ``1 x 1 x H x W``) array, order q, cos2, sin2, width."""
+        if isinstance(array, (list, tuple)):
+            parts = [np.asarray(a) for a in array]
+            if len(parts) != 4:
+                raise ValueError(f"expected 4 maps (q, cos2, sin2, width), got {len(parts)}")
+            return cls(*(p.reshape(p.shape[-2:]) if p.ndim > 2 and np.prod(p.shape[:-2]) == 1 else p
+                         for p in parts))
+        arr = np.asarray(array)
+        if arr.ndim == 4 and arr.shape[0] == 1:
+            arr = arr[0]
+        if arr.ndim != 3 or arr.shape[0] != 4:
+            raise ValueError(f"expected a 4 x H x W array of maps, got shape {arr.shape}")
+        return cls(arr[0], arr[1], arr[2], arr[3])
+
+    def to_array(self) -> np.ndarray:
+        """``4 x H x W`` float32, order q, cos2, sin2, width."""
+        return np.stack([self.q, self.cos2, self.sin2, self.width])
+
+
+class SmoothedMaps(NamedTuple):
+    q: np.ndarray          # smoothed quality, float32 H x W
+    angle: np.ndarray      # radians in [-pi/2, pi/2], float32 H x W
+    length_px: np.ndarray  # opening in pixels, float32 H x W
+
+
+def _check_shape(shape) -> tuple[int, int]:
+    try:
+        h, w = (int(s) for s in shape)
+    except (TypeError, ValueError):
+        raise ValueError(f"shape must be (H, W), got {shape!r}") from None
+    if h <= 0 or w <= 0:
+        raise ValueError(f"shape must be positive, got {(h, w)}")
+    return h, w
+
+
+def _middle_third_mask(g: Grasp, h: int, w: int) -> tuple[slice, slice, np.ndarray] | None:
+    """Pixels (centres at integer coordinates) inside the middle third of ``g``, within its bounding box."""
+    reach = 0.5 * np.hypot(g.length / 3.0, g.width) + 1.0
+    r0, r1 = max(int(np.floor(g.y - reach)), 0), min(int(np.ceil(g.y + reach)) + 1, h)
+    c0, c1 = max(int(np.floor(g.x - reach)), 0), min(int(np.ceil(g.x + reach)) + 1, w)
+    if r0 >= r1 or c0 >= c1:
+        return None  # entirely outside the image
+    dy = np.arange(r0, r1, dtype=np.float64)[:, None] - g.y
+    dx = np.arange(c0, c1, dtype=np.float64)[None, :] - g.x
+    cos_a, sin_a = np.cos(g.angle), np.sin(g.angle)
+    along = dx * cos_a - dy * sin_a    # image direction (cos a, -sin a)
+    across = dx * sin_a + dy * cos_a   # perpendicular (sin a, cos a)
+    inside = (np.abs(along) <= g.length / 6.0) & (np.abs(across) <= g.width / 2.0)
+    if not inside.any():
+        # Rectangles thinner than a pixel still mark the pixel at their centre.
+        r, c = int(round(g.y)), int(round(g.x))
+        if not (r0 <= r < r1 and c0 <= c < c1):
+            return None
+        inside[r - r0, c - c0] = True
+    return slice(r0, r1), slice(c0, c1), inside
+
+
+def draw_targets(grasps: Sequence[Grasp], shape) -> GraspMaps:
+    """Training targets for ``grasps`` on an image of ``shape`` ``(H, W)``.
+
+    A pixel belongs to a rectangle's middle third when its centre lies inside it (exact test in
+    the rectangle's frame). Invalid (NaN) grasps are skipped; later grasps overwrite earlier ones.
+    """
+    h, w = _check_shape(shape)
+    maps = [np.zeros((h, w), np.float32) for _ in MAP_NAMES]
+    for g in grasps:
+        if not g.is_valid or g.length <= 0 or g.width <= 0:
+            continue
+        region = _middle_third_mask(g, h, w)
+        if region is None:
+            continue
+        rows, cols, inside = region
+        values = (1.0, np.cos(2 * g.angle), np.sin(2 * g.angle), min(g.length / WIDTH_SCALE, 1.0))
+        for target, value in zip(maps, values):
+            target[rows, cols][inside] = value
+    return GraspMaps(*maps)
+
+
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    return cv2.GaussianBlur(image, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
+
+
+def smooth(maps: GraspMaps) -> SmoothedMaps:
+    """Smoothed ``(q, angle, length_px)`` per SPEC; cos/sin are blurred before atan2."""
+    q = _blur(maps.q, 2.0)
+    cos2 = _blur(maps.cos2, 2.0)
+    sin2 = _blur(maps.sin2, 2.0)
+    angle = (0.5 * np.arctan2(sin2, cos2)).astype(np.float32)
+    length_px = (_blur(maps.width, 1.0) * WIDTH_SCALE).astype(np.float32)
+    return SmoothedMaps(q, angle, length_px)
+
+
+def _summit(q: np.ndarray, r: int, c: int, reach: int) -> tuple[float, float, np.ndarray, tuple[int, int]]:
+    """Centroid ``(row, col)`` of the near-maximum region around the peak ``(r, c)``.
+
+    Returns the centroid, the region's mask and the mask's top-left offset in ``q``.
+    """
+    h, w = q.shape
+    r0, r1, c0, c1 = max(r - reach, 0), min(r + reach + 1, h), max(c - reach, 0), min(c + reach + 1, w)
+    near = (q[r0:r1, c0:c1] >= q[r, c] - PEAK_TOLERANCE).astype(np.uint8)
+    _, labels = cv2.connectedComponents(near, connectivity=8)
+    region = labels == labels[r - r0, c - c0]
+    rows, cols = np.nonzero(region)
+    return rows.mean() + r0, cols.mean() + c0, region, (r0, c0)
+
+
+def find_peaks(q: np.ndarray, top_k: int, min_distance: int, threshold: float) -> list[tuple[float, float]]:
+    """``(row, col)`` (sub-pixel) of up to ``top_k`` peaks of ``q`` above ``threshold``, best first,
+    at least ``min_distance`` apart.
+
+    Candidates are the maxima of their ``(2 * min_distance + 1)^2`` neighbourhood. Each peak is
+    then moved to the middle of its summit, the connected region within ``PEAK_TOLERANCE`` of the
+    peak value: the flat top of a long blob (a target's middle third, smoothed) otherwise peaks
+    wherever rasterisation left it a hundredth higher, up to many pixels from its centre.
+    """
+    size = 2 * min_distance + 1
+    neighbourhood_max = cv2.dilate(q, cv2.getStructuringElement(cv2.MORPH_RECT, (size, size)),
+                                   borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+    rows, cols = np.nonzero((q >= neighbourhood_max) & (q > threshold))
+    if len(rows) == 0:
+        return []
+    order = np.argsort(-q[rows, cols], kind="stable")
+    rows, cols = rows[order], cols[order]
+    alive = np.ones(len(rows), bool)
+    peaks: list[tuple[float, float]] = []
+    reach = 4 * min_distance
+    for i in range(len(rows)):
+        if len(peaks) == top_k:
+            break
+        if not alive[i]:
+            continue
+        r, c = int(rows[i]), int(cols[i])
+        cr, cc, region, (r0, c0) = _summit(q, r, c, reach)
+        pr, pc = int(round(cr)), int(round(cc))
+        if not region[pr - r0, pc - c0]:
+            cr, cc = r, c  # a curved summit whose centroid falls off it: keep the peak itself
+        # Later candidates on the same summit or near this peak are the same grasp.
+        in_region = np.zeros(len(rows), bool)
+        inside = (rows >= r0) & (rows < r0 + region.shape[0]) & (cols >= c0) & (cols < c0 + region.shape[1])
+        in_region[inside] = region[rows[inside] - r0, cols[inside] - c0]
+        alive &= ~in_region & ((rows - r) ** 2 + (cols - c) ** 2 >= min_distance ** 2)
+        if all((cr - a) ** 2 + (cc - b) ** 2 >= min_distance ** 2 for a, b in peaks):
+            peaks.append((float(cr), float(cc)))
+    return peaks
+
+
+def decode(maps: GraspMaps, top_k: int = 1, min_distance: int = DECODE_MIN_DISTANCE,
+           threshold: float = DECODE_THRESHOLD) -> list[Grasp]:
+    """Grasps at the local maxima of the smoothed Q, best first; ``[]`` when none is above ``threshold``."""
+    if not isinstance(maps, GraspMaps):
+        raise ValueError(f"decode expects GraspMaps, got {type(maps).__name__}")
+    if int(top_k) < 1:
+        raise ValueError(f"top_k must be >= 1, got {top_k}")
+    if int(min_distance) < 1:
+        raise ValueError(f"min_distance must be >= 1, got {min_distance}")
+    if not 0.0 <= float(threshold) < 1.0:
+        raise ValueError(f"threshold must be in [0, 1), got {threshold}")
+    q, angle, length = smooth(maps)
+    grasps = []
+    for row, col in find_peaks(q, int(top_k), int(min_distance), float(threshold)):
+        r, c = int(round(row)), int(round(col))
+        opening = max(float(length[r, c]), 0.0)
+        grasps.append(Grasp(col, row, float(angle[r, c]), opening, opening / 2.0, float(q[r, c])))
+    return grasps

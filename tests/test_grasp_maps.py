@@ -1,0 +1,147 @@
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from grasp.constants import WIDTH_SCALE
+from grasp.maps import GraspMaps, decode, draw_targets, smooth
+from grasp.metric import angle_difference
+from grasp.rectangle import Grasp
+
+
+def test_targets_middle_third_values():
+    g = Grasp(100, 80, 0.0, 60, 20)
+    maps = draw_targets([g], (224, 224))
+    # Middle third along x: |dx| <= 10, full jaw along y: |dy| <= 10 -> 21 x 21 pixel centres.
+    assert maps.q.sum() == 21 * 21
+    rows, cols = np.nonzero(maps.q)
+    assert (rows.min(), rows.max(), cols.min(), cols.max()) == (70, 90, 90, 110)
+    assert np.all(maps.cos2[maps.q > 0] == 1.0) and np.all(maps.sin2[maps.q > 0] == 0.0)
+    assert maps.width[80, 100] == pytest.approx(60 / WIDTH_SCALE)
+    assert maps.q[80, 111] == 0 and maps.width[80, 111] == 0
+    assert maps.q.dtype == np.float32 and maps.shape == (224, 224)
+
+
+def test_targets_angle_encoding_and_clipping():
+    g = Grasp(50, 50, math.radians(60), 400, 30)  # opening beyond WIDTH_SCALE: clipped to 1
+    maps = draw_targets([g], (100, 100))
+    assert maps.width.max() == 1.0
+    assert maps.cos2[50, 50] == pytest.approx(math.cos(math.radians(120)), abs=1e-6)
+    assert maps.sin2[50, 50] == pytest.approx(math.sin(math.radians(120)), abs=1e-6)
+
+
+def test_targets_skip_nan_and_outside_and_keep_tiny():
+    nan = Grasp.from_corners(np.full((4, 2), np.nan))
+    outside = Grasp(-100, -100, 0, 20, 20)
+    tiny = Grasp(10.2, 20.4, 0.3, 0.5, 0.5)
+    maps = draw_targets([nan, outside, tiny], (40, 40))
+    assert maps.q.sum() == 1 and maps.q[20, 10] == 1
+
+
+def test_bad_shapes_raise():
+    with pytest.raises(ValueError, match="shape"):
+        draw_targets([], (0, 10))
+    with pytest.raises(ValueError, match="2-D"):
+        GraspMaps(np.zeros((1, 4, 4)), np.zeros((4, 4)), np.zeros((4, 4)), np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="expected"):
+        GraspMaps(np.zeros((4, 4)), np.zeros((4, 5)), np.zeros((4, 4)), np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="4 x H x W"):
+        GraspMaps.from_array(np.zeros((3, 4, 4)))
+    maps = draw_targets([], (8, 8))
+    with pytest.raises(ValueError, match="top_k"):
+        decode(maps, top_k=0)
+    with pytest.raises(ValueError, match="threshold"):
+        decode(maps, threshold=1.5)
+    with pytest.raises(ValueError, match="GraspMaps"):
+        decode(np.zeros((4, 8, 8)))
+
+
+def test_array_round_trip():
+    arr = np.random.default_rng(0).random((1, 4, 16, 32)).astype(np.float32)
+    maps = GraspMaps.from_array(arr)
+    np.testing.assert_array_equal(maps.to_array(), arr[0])
+    parts = GraspMaps.from_array([arr[:, i:i + 1] for i in range(4)])
+    np.testing.assert_array_equal(parts.width, arr[0, 3])
+
+
+def test_decode_empty_when_below_threshold():
+    assert decode(draw_targets([], (64, 64))) == []
+    maps = GraspMaps.from_array(np.full((4, 32, 32), 0.1, np.float32))
+    assert decode(maps, threshold=0.2) == []
+
+
+def test_smooth_angle_does_not_break_at_half_pi():
+    # Angles either side of +-pi/2 (the same direction): blurring cos/sin keeps them there.
+    left = Grasp(30, 32, math.pi / 2 - 0.05, 60, 40)
+    right = Grasp(36, 32, -math.pi / 2 + 0.05, 60, 40)
+    _, angle, _ = smooth(draw_targets([left, right], (64, 64)))
+    assert angle_difference(float(angle[32, 33]), math.pi / 2) < 0.06
+
+
+def test_decode_top_k_distance_and_order():
+    gs = [Grasp(40, 40, 0.2, 30, 20), Grasp(150, 60, -0.5, 45, 15), Grasp(100, 170, 1.0, 60, 30)]
+    maps = draw_targets(gs, (224, 224))
+    maps = GraspMaps(maps.q * np.float32(0.5), maps.cos2, maps.sin2, maps.width)
+    maps.q[np.asarray(maps.q) > 0] = 0  # rebuild q with distinct peak heights
+    for g, height in zip(gs, (0.5, 0.9, 0.7)):
+        single = draw_targets([g], (224, 224)).q
+        maps.q[single > 0] = height
+    found = decode(maps, top_k=5)
+    assert len(found) == 3
+    assert [round(f.x) for f in found] == [150, 100, 40]
+    assert [f.quality for f in found] == sorted((f.quality for f in found), reverse=True)
+    assert all(f.width == pytest.approx(f.length / 2) for f in found)
+    assert len(decode(maps, top_k=2)) == 2
+
+
+def test_decode_min_distance_suppresses_close_peaks():
+    q = np.zeros((64, 64), np.float32)
+    q[20, 20], q[20, 30] = 1.0, 0.9  # 10 px apart
+    maps = GraspMaps(q * 20, np.ones_like(q), np.zeros_like(q), np.full_like(q, 0.2))
+    assert len(decode(maps, top_k=5, min_distance=20, threshold=0.01)) == 1
+    two = decode(maps, top_k=5, min_distance=5, threshold=0.01)
+    assert [(g.x, g.y) for g in two] == [(20, 20), (30, 20)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(60, 164), st.floats(60, 164), st.floats(-math.pi / 2, math.pi / 2),
+       st.floats(30, 140), st.floats(10, 50))
+def test_decoding_drawn_targets_recovers_the_grasp(x, y, angle, length, width):
+    g = Grasp(x, y, angle, length, width)
+    found = decode(draw_targets([g], (224, 224)))
+    assert len(found) == 1
+    f = found[0]
+    assert math.hypot(f.x - x, f.y - y) <= 1.0
+    assert angle_difference(f, g) <= math.radians(1.0)
+    assert f.length == pytest.approx(length, abs=0.5)
+    assert f.quality > 0.5
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(60, 164), st.floats(60, 164), st.floats(-math.pi / 2, math.pi / 2),
+       st.floats(12, 30), st.floats(4, 10))
+def test_decoding_thin_targets_stays_close(x, y, angle, length, width):
+    # A middle third a few pixels thick rasterises unevenly; its centre is still found within 2 px.
+    g = Grasp(x, y, angle, length, width)
+    found = decode(draw_targets([g], (224, 224)))
+    assert len(found) == 1
+    assert math.hypot(found[0].x - x, found[0].y - y) <= 2.0
+    assert angle_difference(found[0], g) <= math.radians(1.0)
+
+
+def test_decode_constant_map_picks_the_middle():
+    maps = GraspMaps.from_array(np.full((4, 48, 64), 0.5, np.float32))
+    (g,) = decode(maps, top_k=3)
+    assert (g.x, g.y) == pytest.approx((31.5, 23.5))
+
+
+def test_decode_is_fast_at_640x480():
+    rng = np.random.default_rng(1)
+    maps = GraspMaps.from_array(rng.random((4, 480, 640), dtype=np.float32))
+    decode(maps, top_k=5)
+    start = time.perf_counter()
+    for _ in range(5):
+        decode(maps, top_k=5)
+    assert (time.perf_counter() - start) / 5 < 0.2  # measured ~20 ms on the 2-core dev box
