@@ -142,8 +142,7 @@ async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, b
         parsed = GraspJSONRequest.model_validate(merged)
     except ValidationError as error:
         raise unprocessable("invalid_parameter", _validation_message(error.errors())) from None
-    options = GraspOptions.model_validate(parsed.model_dump(exclude={"rgb", "depth"}, exclude_unset=True))
-    return _base64(parsed.rgb, "rgb"), _base64(parsed.depth, "depth"), options
+    return _base64(parsed.rgb, "rgb"), _base64(parsed.depth, "depth"), parsed
 
 
 # ----------------------------------------------------------------- routes

@@ -1,0 +1,378 @@
+"""The grasp service through its HTTP layer: every accepted format, the mapping back through ROI
+and scaling, every client error, the operational routes, the API key and the settings.
+
+Torch-free and onnx-free when $CFFGN_TEST_MODEL is given, so `make service-venv-test` runs this
+file in an environment made from requirements/service.txt alone.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+import struct
+import time
+import zlib
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.runner import GraspRunner
+from service.settings import Settings
+from tests.test_service_support import (MODEL_ANGLE, MODEL_WIDTH, controlled_model_path, decode_map, depth_png,
+                                        depth_tiff, disc_scene, jpeg, npy, png)
+
+CENTRE = (400, 260)          # the disc's centre in the 640 x 480 scene
+ROI = "300,180,200,150"       # around it, not centred, not square
+SIZE = 320                    # longer side 200 -> 320: scale 1.6, maps 240 x 320 (padded to 256 x 320)
+
+
+@pytest.fixture(scope="session")
+def model_path(tmp_path_factory):
+    return controlled_model_path(tmp_path_factory.mktemp("service-model"))
+
+
+@pytest.fixture(scope="session")
+def runner(model_path):
+    loaded = GraspRunner(model_path, threads=1)
+    loaded.warm_up()
+    return loaded
+
+
+@pytest.fixture(scope="module")
+def client(model_path, runner):
+    app = create_app(Settings(model_path=model_path, max_body_bytes=4 * 1024 * 1024, max_pixels=1024 * 1024),
+                     runner=runner)
+    with TestClient(app) as test_client:
+        yield test_client
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return disc_scene(centre=CENTRE)
+
+
+def post_files(client, rgb: bytes, depth: bytes, **params):
+    return client.post("/grasp", params=params, files={"rgb": ("rgb", rgb), "depth": ("depth", depth)})
+
+
+def assert_error(response, status: int, code: str):
+    assert response.status_code == status, response.text
+    body = response.json()
+    assert body["error"] == code, body
+    assert isinstance(body["detail"], str) and body["detail"]
+
+
+# ----------------------------------------------------------------- accepted formats
+def _encodings(rgb, depth):
+    return {
+        "png+png16": (png(rgb), depth_png(depth), {}),
+        "jpeg+tiff": (jpeg(rgb), depth_tiff(depth), {}),
+        "png+npy-float32": (png(rgb), npy(depth.astype(np.float32)), {}),
+        "png+npy-uint16-scaled": (png(rgb), npy(np.round(depth / 0.0005).astype(np.uint16)), {"depth_scale": 0.0005}),
+        "jpeg+png16-scaled": (jpeg(rgb), depth_png(depth, scale=0.0001), {"depth_scale": 0.0001}),
+    }
+
+
+@pytest.mark.parametrize("encoding", list(_encodings(*disc_scene(centre=CENTRE))))
+def test_every_accepted_format_through_multipart(client, scene, encoding):
+    rgb_bytes, depth_bytes, params = _encodings(*scene)[encoding]
+    response = post_files(client, rgb_bytes, depth_bytes, roi=ROI, size=SIZE, **params)
+    assert response.status_code == 200, response.text
+    best = response.json()["grasps"][0]
+    assert math.hypot(best["x"] - CENTRE[0], best["y"] - CENTRE[1]) < 2.0
+
+
+def test_json_body_with_base64_images(client, scene):
+    rgb, depth = scene
+    body = {"rgb": base64.b64encode(png(rgb)).decode(), "depth": base64.b64encode(depth_tiff(depth)).decode(),
+            "roi": [300, 180, 200, 150], "size": SIZE, "top_k": 2, "maps": "none"}
+    response = client.post("/grasp", json=body)
+    assert response.status_code == 200, response.text
+    result = response.json()
+    assert result["maps"] is None
+    assert math.hypot(result["grasps"][0]["x"] - CENTRE[0], result["grasps"][0]["y"] - CENTRE[1]) < 2.0
+
+
+# ----------------------------------------------------------------- the mapping back
+@pytest.mark.parametrize("roi,size", [(ROI, SIZE), ("330,200,120,120", 96), ("250,100,300,280", 224), (None, 224)])
+def test_grasp_comes_back_in_the_pixels_of_the_image_as_sent(client, scene, roi, size):
+    rgb, depth = scene
+    params = {"size": size} | ({"roi": roi} if roi else {})
+    if roi is None:  # the default ROI is the centred 224 x 224 square: move the disc into it
+        rgb, depth = disc_scene(centre=(330, 250))
+    response = post_files(client, png(rgb), depth_png(depth), **params)
+    assert response.status_code == 200, response.text
+    result = response.json()
+    centre = CENTRE if roi else (330, 250)
+    box = [int(v) for v in roi.split(",")] if roi else [208, 128, 224, 224]
+    scale = size / max(box[2], box[3])
+    best = result["grasps"][0]
+    assert abs(best["x"] - centre[0]) < 1.5 and abs(best["y"] - centre[1]) < 1.5, best
+    assert best["angle"] == pytest.approx(MODEL_ANGLE, abs=1e-3)
+    # The model's opening is 0.2 * 150 = 30 network pixels, i.e. 30 / scale pixels of the image.
+    assert best["length"] == pytest.approx(MODEL_WIDTH * 150 / scale, rel=0.02)
+    assert best["width"] == pytest.approx(best["length"] / 2, rel=0.02)
+    corners = np.array(best["corners"])
+    assert corners.shape == (4, 2)
+    assert np.allclose(corners.mean(axis=0), [best["x"], best["y"]], atol=1e-6)
+    opening = corners[1] - corners[0]
+    assert np.linalg.norm(opening) == pytest.approx(best["length"], rel=1e-6)
+    assert math.atan2(-opening[1], opening[0]) == pytest.approx(MODEL_ANGLE, abs=1e-3)
+    # The maps cover the ROI at network resolution and decode with numpy alone.
+    maps = result["maps"]
+    assert maps["roi"] == box
+    assert maps["shape"] == [round(box[3] * scale), round(box[2] * scale)]
+    q = decode_map(maps, "q").astype(np.float64)
+    rows, cols = np.nonzero(q > 0.5)  # the blob's centroid (its top is a float16 plateau)
+    row, col = rows.mean(), cols.mean()
+    sx, sy = maps["scale"]
+    assert abs(box[0] + (col + 0.5) / sx - 0.5 - centre[0]) < 2.0
+    assert abs(box[1] + (row + 0.5) / sy - 0.5 - centre[1]) < 2.0
+    assert float(q.max()) == pytest.approx(best["quality"], abs=1e-3)
+    assert np.allclose(decode_map(maps, "angle"), MODEL_ANGLE, atol=2e-3)
+    assert np.allclose(decode_map(maps, "width"), best["length"], rtol=0.02)
+
+
+def test_top_k_and_empty_scene(client):
+    rgb, depth = disc_scene(centre=(360, 220))
+    cv2.circle(rgb, (450, 300), 14, (255, 255, 255), -1)
+    result = post_files(client, png(rgb), depth_png(depth), roi="300,180,200,150", top_k=5, maps="none").json()
+    found = sorted((round(g["x"]), round(g["y"])) for g in result["grasps"])
+    assert len(found) == 2
+    assert np.allclose(found, [(360, 220), (450, 300)], atol=2)
+    qualities = [g["quality"] for g in result["grasps"]]
+    assert qualities == sorted(qualities, reverse=True)
+    empty = np.full((480, 640, 3), 30, np.uint8)
+    result = post_files(client, png(empty), depth_png(depth)).json()
+    assert result["grasps"] == []
+
+
+def test_response_carries_timing_and_model(client, scene, runner):
+    result = post_files(client, png(scene[0]), depth_png(scene[1]), roi=ROI).json()
+    timing = result["timing_ms"]
+    assert set(timing) == {"decode", "preprocess", "inference", "postprocess", "total"}
+    assert all(v >= 0 for v in timing.values())
+    assert timing["total"] >= timing["decode"] + timing["inference"]
+    assert result["model"] == {"name": "controlled-test-model", "version": "0", "sha256": runner.info.sha256}
+
+
+# ----------------------------------------------------------------- client errors
+def _png_header_only(width: int, height: int) -> bytes:
+    """A PNG that declares ``width`` x ``height`` and holds nothing else."""
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    chunk = struct.pack(">I", 13) + b"IHDR" + ihdr + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+    return b"\x89PNG\r\n\x1a\n" + chunk
+
+
+def _jpeg_header_only(width: int, height: int) -> bytes:
+    sof = b"\xff\xc0" + struct.pack(">HBHHB", 17, 8, height, width, 3) + b"\x01\x11\x00\x02\x11\x00\x03\x11\x00"
+    return b"\xff\xd8" + sof + b"\xff\xd9"
+
+
+def _bad_requests(rgb, depth):
+    good_rgb, good_depth = png(rgb), depth_png(depth)
+    rgba = cv2.imencode(".png", np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)]))[1].tobytes()
+    grey = cv2.imencode(".png", rgb[:, :, 0])[1].tobytes()
+    rgb16 = cv2.imencode(".png", rgb.astype(np.uint16) * 257)[1].tobytes()
+    depth8 = cv2.imencode(".png", (depth * 100).astype(np.uint8))[1].tobytes()
+    small_depth = depth_png(depth[:240, :320])
+    gif = b"GIF89a" + bytes(100)
+    return {
+        "undecodable rgb": (b"\x89PNG\r\n\x1a\n" + b"\x00" * 64, good_depth, {}, 400, "undecodable_image"),
+        "truncated png": (good_rgb[: len(good_rgb) // 2], good_depth, {}, 400, "truncated_image"),
+        "truncated jpeg": (jpeg(rgb)[:2000], good_depth, {}, 400, "truncated_image"),
+        "truncated depth png": (good_rgb, good_depth[:-30], {}, 400, "truncated_image"),
+        "truncated npy": (good_rgb, npy(depth)[:5000], {}, 400, "truncated_image"),
+        "empty rgb": (b"", good_depth, {}, 400, "empty_file"),
+        "grey rgb": (grey, good_depth, {}, 422, "wrong_channels"),
+        "rgba rgb": (rgba, good_depth, {}, 422, "wrong_channels"),
+        "16-bit rgb": (rgb16, good_depth, {}, 422, "wrong_bit_depth"),
+        "8-bit depth png": (good_rgb, depth8, {}, 422, "wrong_bit_depth"),
+        "float64 npy depth": (good_rgb, npy(depth.astype(np.float64)), {}, 422, "wrong_bit_depth"),
+        "3-D npy depth": (good_rgb, npy(np.dstack([depth, depth])), {}, 422, "wrong_channels"),
+        "rgb as tiff": (depth_tiff(depth), good_depth, {}, 415, "unsupported_format"),
+        "depth as jpeg": (good_rgb, jpeg(rgb), {}, 415, "unsupported_format"),
+        "gif": (gif, good_depth, {}, 415, "unsupported_format"),
+        "size mismatch": (good_rgb, small_depth, {}, 422, "size_mismatch"),
+        "no valid depth": (good_rgb, depth_png(np.zeros_like(depth)), {}, 422, "no_valid_depth"),
+        "nan depth": (good_rgb, depth_tiff(np.full_like(depth, np.nan)), {}, 422, "no_valid_depth"),
+        "png over the pixel limit": (_png_header_only(100_000, 100_000), good_depth, {}, 413, "too_many_pixels"),
+        "jpeg over the pixel limit": (_jpeg_header_only(60_000, 60_000), good_depth, {}, 413, "too_many_pixels"),
+        "depth over the pixel limit": (good_rgb, _png_header_only(5000, 5000), {}, 413, "too_many_pixels"),
+        "size not a multiple of 32": (good_rgb, good_depth, {"size": 100}, 422, "invalid_parameter"),
+        "size too big": (good_rgb, good_depth, {"size": 4096}, 422, "invalid_parameter"),
+        "top_k 0": (good_rgb, good_depth, {"top_k": 0}, 422, "invalid_parameter"),
+        "top_k 51": (good_rgb, good_depth, {"top_k": 51}, 422, "invalid_parameter"),
+        "roi outside": (good_rgb, good_depth, {"roi": "500,400,200,200"}, 422, "invalid_roi"),
+        "roi malformed": (good_rgb, good_depth, {"roi": "1,2,3"}, 422, "invalid_parameter"),
+        "roi empty": (good_rgb, good_depth, {"roi": "10,10,0,5"}, 422, "invalid_parameter"),
+        "partial intrinsics": (good_rgb, good_depth, {"fx": 600, "fy": 600}, 422, "invalid_parameter"),
+        "negative focal length": (good_rgb, good_depth, {"fx": -1, "fy": 600, "cx": 1, "cy": 1}, 422,
+                                  "invalid_parameter"),
+        "transform without intrinsics": (good_rgb, good_depth, {"camera_to_base": ",".join(["0"] * 16)}, 422,
+                                         "invalid_parameter"),
+        "transform not rigid": (good_rgb, good_depth, {"fx": 600, "fy": 600, "cx": 320, "cy": 240,
+                                                       "camera_to_base": "2,0,0,0,0,1,0,0,0,0,1,0,0,0,0,1"},
+                                422, "invalid_parameter"),
+        "transform of 15 numbers": (good_rgb, good_depth, {"fx": 600, "fy": 600, "cx": 320, "cy": 240,
+                                                           "camera_to_base": ",".join(["1"] * 15)},
+                                    422, "invalid_parameter"),
+        "unknown maps encoding": (good_rgb, good_depth, {"maps": "png"}, 422, "invalid_parameter"),
+        "zero depth scale": (good_rgb, good_depth, {"depth_scale": 0}, 422, "invalid_parameter"),
+        "unknown parameter": (good_rgb, good_depth, {"tpo_k": 3}, 422, "invalid_parameter"),
+    }
+
+
+@pytest.mark.parametrize("case", list(_bad_requests(*disc_scene())))
+def test_every_bad_upload_is_a_json_4xx(client, scene, case):
+    rgb, depth, params, status, code = _bad_requests(*scene)[case]
+    started = time.perf_counter()
+    assert_error(post_files(client, rgb, depth, **params), status, code)
+    assert time.perf_counter() - started < 2.0
+
+
+def test_missing_parts_and_wrong_bodies(client, scene):
+    good_rgb, good_depth = png(scene[0]), depth_png(scene[1])
+    assert_error(client.post("/grasp", files={"rgb": ("rgb", good_rgb)}), 400, "missing_part")
+    assert_error(client.post("/grasp", files={"depth": ("d", good_depth)}), 400, "missing_part")
+    assert_error(client.post("/grasp", data={"rgb": "text", "depth": "text"}, files={"other": ("o", b"1")}),
+                 400, "missing_part")
+    assert_error(client.post("/grasp", content=b"--x\r\nbroken", headers={"content-type": "multipart/form-data"}),
+                 400, "invalid_multipart")
+    assert_error(client.post("/grasp", content=b"hello", headers={"content-type": "text/plain"}),
+                 415, "unsupported_media_type")
+    assert_error(client.post("/grasp"), 415, "unsupported_media_type")
+    assert_error(client.post("/grasp", content=b"{not json", headers={"content-type": "application/json"}),
+                 400, "invalid_json")
+    assert_error(client.post("/grasp", json=[1, 2]), 400, "invalid_json")
+    assert_error(client.post("/grasp", json={"rgb": "AAAA"}), 400, "missing_part")
+    assert_error(client.post("/grasp", json={"rgb": "not base64!", "depth": "AAAA"}), 400, "invalid_base64")
+    body = {"rgb": base64.b64encode(good_rgb).decode(), "depth": base64.b64encode(good_depth).decode()}
+    assert_error(client.post("/grasp", json=body | {"top_k": 99}), 422, "invalid_parameter")
+    assert_error(client.post("/grasp", json=body | {"roi": [0, 0, 1000, 10]}), 422, "invalid_roi")
+    assert_error(client.post("/grasp", json=body | {"size": "big"}), 422, "invalid_parameter")
+    assert_error(client.get("/nowhere"), 404, "not_found")
+    assert_error(client.get("/grasp"), 405, "method_not_allowed")
+
+
+def test_body_over_the_limit_is_refused_before_it_is_read(client):
+    limit = 4 * 1024 * 1024
+    declared = client.post("/grasp", content=b"x" * (limit + 1), headers={"content-type": "application/json"})
+    assert_error(declared, 413, "body_too_large")
+
+    def stream():  # no Content-Length: chunked, counted as it arrives
+        for _ in range(64):
+            yield b"y" * (256 * 1024)
+
+    streamed = client.post("/grasp", content=stream(), headers={"content-type": "application/json"})
+    assert_error(streamed, 413, "body_too_large")
+
+
+def test_body_limit_stops_reading_a_stream_once_over_the_limit(model_path, runner):
+    app = create_app(Settings(model_path=model_path, max_body_bytes=10_000), runner=runner)
+    chunks_read = 0
+    messages = []
+
+    async def receive():
+        nonlocal chunks_read
+        chunks_read += 1
+        return {"type": "http.request", "body": b"y" * 1000, "more_body": chunks_read < 1000}
+
+    async def send(message):
+        messages.append(message)
+
+    scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
+             "scheme": "http", "path": "/grasp", "raw_path": b"/grasp", "query_string": b"", "root_path": "",
+             "headers": [(b"content-type", b"application/json"), (b"transfer-encoding", b"chunked")],
+             "client": ("127.0.0.1", 1), "server": ("127.0.0.1", 80), "state": {}, "app": app}
+    import anyio
+
+    with TestClient(app):  # runs the lifespan (limiter, runner)
+        anyio.run(app, scope, receive, send)
+    assert chunks_read == 11  # 11 000 bytes: one chunk past the limit, not the 1 000 000 offered
+    starts = [m for m in messages if m["type"] == "http.response.start"]
+    assert [m["status"] for m in starts] == [413]
+    body = b"".join(m.get("body", b"") for m in messages if m["type"] == "http.response.body")
+    assert json.loads(body)["error"] == "body_too_large"
+
+
+def test_api_key(model_path, runner, scene):
+    app = create_app(Settings(model_path=model_path, api_key="s3cret"), runner=runner)
+    with TestClient(app) as keyed:
+        files = {"rgb": ("rgb", png(scene[0])), "depth": ("depth", depth_png(scene[1]))}
+        assert_error(keyed.post("/grasp", files=files), 401, "unauthorized")
+        assert_error(keyed.post("/grasp", files=files, headers={"X-API-Key": "wrong"}), 401, "unauthorized")
+        assert_error(keyed.get("/model"), 401, "unauthorized")
+        assert keyed.post("/grasp", files=files, headers={"X-API-Key": "s3cret"}).status_code == 200
+        assert keyed.get("/health").status_code == 200  # probes need no key
+        assert keyed.get("/ready").status_code == 200
+
+
+# ----------------------------------------------------------------- operations
+def test_health_ready_model(client, runner):
+    assert client.get("/health").json() == {"status": "ok"}
+    assert client.get("/ready").json() == {"ready": True, "model": "controlled-test-model"}
+    model = client.get("/model").json()
+    assert model["sha256"] == runner.info.sha256
+    assert model["metadata"]["width_scale"] == "150.0"
+    assert [o["name"] for o in model["outputs"]] == ["q", "cos2", "sin2", "width"]
+    assert model["inputs"][0]["name"] == "rgbd"
+
+
+def test_metrics_count_requests_by_route_and_status(model_path, runner, scene):
+    app = create_app(Settings(model_path=model_path, max_body_bytes=2048), runner=runner)
+    with TestClient(app) as fresh:
+        fresh.get("/health")
+        fresh.post("/grasp", content=b"z" * 4096, headers={"content-type": "application/json"})  # 413
+        fresh.get("/no/such/path")
+        text = fresh.get("/metrics").text
+    assert 'cffgn_requests_total{method="GET",route="/health",status="200"} 1.0' in text
+    assert 'cffgn_requests_total{method="POST",route="/grasp",status="413"} 1.0' in text
+    assert 'route="unmatched",status="404"' in text
+    assert "cffgn_request_latency_seconds_bucket" in text
+
+    with TestClient(create_app(Settings(model_path=model_path), runner=runner)) as other:
+        other.post("/grasp", files={"rgb": ("r", png(scene[0])), "depth": ("d", depth_png(scene[1]))})
+        text = other.get("/metrics").text
+    for stage in ("decode", "preprocess", "inference", "postprocess", "total"):
+        assert f'cffgn_stage_latency_seconds_count{{stage="{stage}"}} 1.0' in text
+    assert "route=\"/health\"" not in text  # one registry per app, nothing shared
+
+
+def test_lifespan_loads_and_warms_the_model(model_path):
+    with TestClient(create_app(Settings(model_path=model_path, threads=1))) as loaded:
+        assert loaded.get("/ready").json()["ready"] is True
+
+
+def test_app_fails_clearly_on_a_missing_model(tmp_path):
+    with pytest.raises(FileNotFoundError, match="CFFGN_MODEL"):
+        with TestClient(create_app(Settings(model_path=tmp_path / "none.onnx"))):
+            pass
+
+
+# ----------------------------------------------------------------- settings
+def test_settings_from_the_environment(tmp_path):
+    settings = Settings.from_env({"CFFGN_MODEL": str(tmp_path / "m.onnx"), "CFFGN_THREADS": "3",
+                                  "CFFGN_MAX_BODY_BYTES": "2048", "CFFGN_MAX_PIXELS": "100",
+                                  "CFFGN_API_KEY": "k", "HOST": "0.0.0.0", "PORT": "9000", "CFFGN_WORKERS": ""})
+    assert settings.model_path == tmp_path / "m.onnx"
+    assert (settings.threads, settings.max_body_bytes, settings.max_pixels) == (3, 2048, 100)
+    assert (settings.api_key, settings.host, settings.port, settings.workers) == ("k", "0.0.0.0", 9000, 2)
+    defaults = Settings.from_env({})
+    assert defaults.model_path.name == "cffgn-synthetic.onnx"
+    assert (defaults.max_body_bytes, defaults.max_pixels, defaults.port) == (32 * 1024 * 1024, 4096 * 4096, 8000)
+    with pytest.raises(ValueError, match="PORT"):
+        Settings.from_env({"PORT": "eighty"})
+    with pytest.raises(ValueError, match="CFFGN_THREADS"):
+        Settings.from_env({"CFFGN_THREADS": "-2"})
+
+
+def test_maps_encoding_is_documented_little_endian_float16(client, scene):
+    maps = post_files(client, png(scene[0]), depth_png(scene[1]), roi=ROI, size=SIZE).json()["maps"]
+    assert maps["encoding"] == "float16-base64" and maps["dtype"] == "<f2"
+    raw = base64.b64decode(maps["q"])
+    assert len(raw) == 2 * maps["shape"][0] * maps["shape"][1]
+    assert json.loads(json.dumps(maps)) == maps
