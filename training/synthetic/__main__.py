@@ -1,0 +1,71 @@
+"""``python -m training.synthetic --out DIR --n N --seed S [--format cornell|jacquard] ...``"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from tqdm import tqdm
+
+from training.synthetic.dataset import FORMATS, generate_dataset
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m training.synthetic",
+                                description="Synthetic RGB-D tabletop scenes with ground-truth grasps, "
+                                            "in Cornell's or Jacquard's file layout.")
+    p.add_argument("--out", required=True, help="output folder (created; existing scenes are overwritten)")
+    p.add_argument("--n", type=_positive_int, required=True, help="number of scenes")
+    p.add_argument("--seed", type=_seed, default=0, help="dataset seed; scene i uses (seed, i) (default 0)")
+    p.add_argument("--format", choices=FORMATS, default="cornell", help="file layout (default cornell)")
+    p.add_argument("--objects-min", type=_positive_int, default=1, help="fewest objects per scene (default 1)")
+    p.add_argument("--objects-max", type=_positive_int, default=4, help="most objects per scene (default 4, at most 12)")
+    p.add_argument("--contact-sheet", metavar="PATH", help="also write a PNG of the first scenes beside their grasps")
+    p.add_argument("--workers", type=_positive_int, default=max(1, min(8, os.cpu_count() or 1)),
+                   help="processes (default: the CPU count, at most 8); output does not depend on it")
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.objects_min > args.objects_max:
+        parser.error(f"--objects-min ({args.objects_min}) is larger than --objects-max ({args.objects_max})")
+    if args.objects_max > 12:
+        parser.error(f"--objects-max must be at most 12, got {args.objects_max}")
+    if args.contact_sheet and not args.contact_sheet.lower().endswith((".png", ".jpg", ".jpeg")):
+        parser.error(f"--contact-sheet must end in .png or .jpg, got {args.contact_sheet!r}")
+    try:
+        with tqdm(total=args.n, unit="scene", desc="scenes") as bar:
+            summary = generate_dataset(args.out, args.n, args.seed, args.format, args.objects_min, args.objects_max,
+                                       args.workers, args.contact_sheet, progress=bar.update)
+    except (ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    print(f"wrote {summary['scenes']} scenes with {summary['grasps']} grasps to {args.out}"
+          + (f"; contact sheet {summary['contact_sheet']}" if summary["contact_sheet"] else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,359 @@
+"""One synthetic tabletop scene: sampling, rendering, sensor effects and ground-truth grasps.
+
+``generate_scene(config, seed)`` is a pure function of its arguments: the same seed gives the
+same arrays, byte for byte. Everything random comes from one ``numpy.random.Generator``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from grasp.rectangle import Grasp
+from training.synthetic.grasps import GripperSpec, antipodal_grasps
+from training.synthetic.objects import ObjectSpec, sample_object
+from training.synthetic.render import Camera, Grid, fill_convex, normals_from_points, plane_hits, raymarch
+from training.synthetic.sensor import camera_rgb, sensor_depth
+from training.synthetic.textures import floor_texture, object_albedo, table_texture, value_noise
+
+STYLES = ("cornell", "jacquard")
+_FAR = 4.0  # metres; rays that meet nothing (above the horizon) read as holes
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What varies between datasets; everything else is randomised per scene."""
+
+    style: str = "cornell"          # camera, sensor and image size like Cornell's or Jacquard's
+    objects_min: int = 1
+    objects_max: int = 4
+    single_object_prob: float = 0.5  # Cornell shows one object; keep many such scenes
+    range_depth_prob: float = 0.5    # Cornell's d.tiff holds Euclidean range, a RealSense z-depth
+    gripper: GripperSpec = field(default_factory=GripperSpec)
+
+    def __post_init__(self) -> None:
+        if self.style not in STYLES:
+            raise ValueError(f"style must be one of {', '.join(STYLES)}, got {self.style!r}")
+        if not 1 <= self.objects_min <= self.objects_max:
+            raise ValueError(f"need 1 <= objects_min <= objects_max, got {self.objects_min}, {self.objects_max}")
+        if self.objects_max > 12:
+            raise ValueError(f"objects_max must be at most 12, got {self.objects_max}")
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the images."""
+        return (640, 480) if self.style == "cornell" else (1024, 1024)
+
+
+@dataclass
+class Scene:
+    rgb: np.ndarray            # uint8 H x W x 3, RGB order
+    depth: np.ndarray          # float32 metres as a sensor gives it; NaN = no reading
+    depth_perfect: np.ndarray  # float32 metres, noiseless (same kind: range or z)
+    table_depth: np.ndarray    # float32 metres of the bare table/background (no objects)
+    labels: np.ndarray         # uint8, 0 = background, k = k-th object
+    grasps: list[Grasp]
+    grasp_labels: list[int]    # object label of each grasp
+    kinds: list[str]           # kind of object k at index k - 1
+    depth_kind: str            # "range" (Euclidean distance) or "z" (z-depth)
+    camera: Camera
+
+
+def generate_scene(config: SceneConfig, seed) -> Scene:
+    """Render one scene; ``seed`` is anything ``numpy.random.default_rng`` accepts."""
+    rng = np.random.default_rng(seed)
+    width, height = config.size
+    camera = _sample_camera(rng, config.style, width, height)
+    dirs = camera.ray_directions()
+
+    # ---------------------------------------------------------------- objects on a table grid
+    distance = float(np.linalg.norm(camera.centre - _target(camera)))
+    footprint = distance / camera.fx                        # metres per pixel at the objects
+    specs, poses = _place_objects(rng, config, size_scale=1.3 if config.style == "jacquard" else 1.0)
+    half = max(max(abs(p[0]) + s.radius, abs(p[1]) + s.radius) for s, p in zip(specs, poses)) + 0.03
+    res = float(np.clip(0.6 * footprint, 3e-4, 2e-3))
+    size = int(math.ceil(2 * half / res)) + 1
+    target = _target(camera)
+    grid = Grid(target[0] - half, target[1] - half, res, size)
+    heights = np.zeros((size, size), np.float32)
+    owner = np.zeros((size, size), np.uint8)
+    albedo = np.zeros((size, size, 3), np.float32)
+    shine_of = [0.0]
+    parts_of: list[list[tuple[slice, slice, np.ndarray]]] = []
+    kept: list[ObjectSpec] = []
+    for spec, (px, py, yaw) in zip(specs, poses):
+        r_cells = int(math.ceil(spec.radius / res)) + 2
+        ci, cj = grid.cell(target[0] + px, target[1] + py)
+        i0, i1 = max(int(ci) - r_cells, 0), min(int(ci) + r_cells + 1, size)
+        j0, j1 = max(int(cj) - r_cells, 0), min(int(cj) + r_cells + 1, size)
+        jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
+        wx, wy = grid.world(ii, jj)
+        dx, dy = wx - (target[0] + px), wy - (target[1] + py)
+        c, s = math.cos(yaw), math.sin(yaw)
+        xl, yl = c * dx + s * dy, -s * dx + c * dy
+        sample = spec.evaluate(xl, yl)
+        occupied = sample.height > 0
+        window = (slice(i0, i1), slice(j0, j1))
+        if not occupied.any():
+            continue
+        if (cv2.dilate((heights[window] > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)[occupied].any():
+            continue  # would touch an object already placed
+        label = len(kept) + 1
+        kept.append(spec)
+        heights[window] = np.where(occupied, sample.height, heights[window])
+        owner[window] = np.where(occupied, label, owner[window])
+        colours = object_albedo(rng, xl, yl, spec.radius)
+        albedo[window] = np.where(occupied[..., None], colours, albedo[window])
+        shine_of.append(float(rng.uniform(0.0, 1.0) ** 2))
+        parts_of.append([(window[0], window[1], part) for part in sample.parts])
+    top = float(heights.max()) + 1e-3
+
+    # ---------------------------------------------------------------- background surfaces
+    t_bg, surface, tex_uv = _background(rng, camera, dirs, target)
+    t_obj = np.full(t_bg.shape, np.inf)
+    cand = np.zeros((height, width), np.uint8)
+    occ_i, occ_j = np.nonzero(heights > 0)
+    if len(occ_i):
+        step = max(1, len(occ_i) // 4000)
+        wx, wy = grid.world(occ_i[::step], occ_j[::step])
+        for label in range(1, len(kept) + 1):
+            sel = owner[occ_i[::step], occ_j[::step]] == label
+            if sel.sum() < 3:
+                continue
+            h = heights[occ_i[::step], occ_j[::step]][sel]
+            pts = np.concatenate([np.stack([wx[sel], wy[sel], np.zeros_like(h)], 1),
+                                  np.stack([wx[sel], wy[sel], h], 1)])
+            uv, _ = camera.project(pts)
+            fill_convex(cand, uv)
+        cand = cv2.dilate(cand, np.ones((5, 5), np.uint8))
+        rows, cols = np.nonzero(cand)
+        if len(rows):
+            t_obj[rows, cols] = raymarch(camera, dirs[rows, cols], heights, grid, top)
+    is_obj = t_obj < t_bg
+    t = np.where(is_obj, t_obj, t_bg)
+    points = camera.centre + t[..., None] * dirs
+    gi, gj = grid.cell(points[..., 0], points[..., 1])
+    gi32, gj32 = gi.astype(np.float32), gj.astype(np.float32)
+    labels = np.where(is_obj, cv2.remap(owner, gj32, gi32, cv2.INTER_NEAREST, borderValue=0), 0).astype(np.uint8)
+    is_obj &= labels > 0
+    labels[~is_obj] = 0
+
+    # ---------------------------------------------------------------- shading
+    normals = np.zeros_like(points)
+    normals[..., 2] = 1.0
+    normals[surface == 2] = (0.0, -1.0, 0.0)
+    if is_obj.any():
+        rr, cc = np.nonzero(cand)
+        r0, r1, c0, c1 = max(rr.min() - 2, 0), rr.max() + 3, max(cc.min() - 2, 0), cc.max() + 3
+        local = normals_from_points(points[r0:r1, c0:c1])
+        normals[r0:r1, c0:c1] = np.where(is_obj[r0:r1, c0:c1, None], local, normals[r0:r1, c0:c1])
+    colour = _background_albedo(rng, surface, tex_uv, camera, footprint)
+    obj_colour = cv2.remap(albedo, gj32, gi32, cv2.INTER_LINEAR, borderValue=0)
+    colour = np.where(is_obj[..., None], obj_colour, colour)
+    light = _light_direction(rng)
+    shadow = _shadow_map(heights, res, light)
+    shade_at = cv2.remap(shadow, gj32, gi32, cv2.INTER_LINEAR, borderValue=0.0)
+    ambient, strength = rng.uniform(0.25, 0.6), rng.uniform(0.4, 0.9)
+    lambert = np.clip(normals @ light, 0.0, 1.0)
+    shine = np.asarray(shine_of, np.float32)[labels]
+    view = -dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
+    half_vec = view + light
+    half_vec /= np.linalg.norm(half_vec, axis=-1, keepdims=True)
+    spec = shine * np.clip(np.sum(normals * half_vec, axis=-1), 0, 1) ** rng.uniform(10, 60)
+    tint = 1 + rng.normal(0, 0.05, 3)
+    radiance = colour * (ambient + (1 - ambient) * lambert * (1 - strength * shade_at))[..., None] * tint
+    radiance = radiance + spec[..., None] * rng.uniform(0.3, 0.9)
+    brightness = rng.uniform(0.95, 1.4) / (ambient + (1 - ambient) * light[2])
+    rgb = camera_rgb(rng, radiance * brightness)
+
+    # ---------------------------------------------------------------- depth
+    z_perfect = np.where(t < _FAR, t, np.nan)
+    luma = colour @ np.array([0.299, 0.587, 0.114])
+    sensor = "kinect" if config.style == "cornell" else "stereo"
+    z_sensor = sensor_depth(rng, np.nan_to_num(z_perfect, nan=_FAR), luma, spec, sensor)
+    z_sensor[~np.isfinite(z_perfect)] = np.nan
+    z_table = np.where(t_bg < _FAR, t_bg, np.nan)
+    use_range = config.style == "cornell" and rng.random() < config.range_depth_prob
+    factor = camera.range_factor() if use_range else 1.0
+
+    # ---------------------------------------------------------------- grasps
+    grasps, grasp_labels = _grasps(rng, config, camera, grid, heights, parts_of, labels, z_perfect, z_table)
+    return Scene(
+        rgb=rgb,
+        depth=(z_sensor * factor).astype(np.float32),
+        depth_perfect=(z_perfect * factor).astype(np.float32),
+        table_depth=(z_table * factor).astype(np.float32),
+        labels=labels,
+        grasps=grasps,
+        grasp_labels=grasp_labels,
+        kinds=[s.kind for s in kept],
+        depth_kind="range" if use_range else "z",
+        camera=camera,
+    )
+
+
+# ============================================================================ sampling helpers
+def _sample_camera(rng, style, width, height) -> Camera:
+    u = rng.uniform
+    if style == "cornell":
+        f = u(540.0, 620.0) * width / 640
+        distance = u(0.55, 1.2)
+        # Cornell's camera looks obliquely (about 50 degrees, measured on the samples); keep a
+        # share of near top-down views for other setups.
+        tilt = math.radians(u(35, 56) if rng.random() < 0.55 else u(0, 35))
+    else:
+        f = u(1700.0, 2600.0) * width / 1024
+        distance = u(1.3, 1.7)
+        tilt = math.radians(u(2, 16))
+    cx, cy = width / 2 + rng.normal(0, 8), height / 2 + rng.normal(0, 8)
+    roll = math.radians(rng.normal(0, 4))
+    return Camera.looking_at(np.zeros(3), distance, tilt, 0.0, roll, f, f, cx, cy, width, height)
+
+
+def _target(camera: Camera) -> np.ndarray:
+    """Where the optical axis meets the table."""
+    axis = camera.rotation[:, 2]
+    return camera.centre - camera.centre[2] / axis[2] * axis
+
+
+def _place_objects(rng, config: SceneConfig, size_scale: float):
+    single = config.objects_min <= 1 and rng.random() < config.single_object_prob
+    n = 1 if single else int(rng.integers(max(config.objects_min, 2 if config.objects_max >= 2 else 1), config.objects_max + 1))
+    spread = 0.03 if n == 1 else 0.05 + 0.025 * n
+    specs, poses = [], []
+    for _ in range(n):
+        spec = sample_object(rng, size_scale=size_scale)
+        r = spread * math.sqrt(rng.random())
+        a = rng.uniform(0, 2 * math.pi)
+        specs.append(spec)
+        poses.append((r * math.cos(a), r * math.sin(a), rng.uniform(0, 2 * math.pi)))
+    return specs, poses
+
+
+def _background(rng, camera: Camera, dirs, target):
+    """z-depth of the table, the floor beyond it and an optional back board; surface ids 0/1/2."""
+    u = rng.uniform
+    t_table = plane_hits(camera, dirs, (0, 0, 1), 0.0)
+    p = camera.centre + np.where(np.isfinite(t_table), t_table, 0.0)[..., None] * dirs
+    # Table: a rectangle around the target, turned a little; beyond its edges, the floor.
+    rot = u(-0.3, 0.3)
+    c, s = math.cos(rot), math.sin(rot)
+    qx = c * (p[..., 0] - target[0]) + s * (p[..., 1] - target[1])
+    qy = -s * (p[..., 0] - target[0]) + c * (p[..., 1] - target[1])
+    extents = [u(0.2, 1.0), u(0.25, 1.0), u(0.15, 0.8), u(0.4, 1.5)]  # left, right, near, far
+    on_table = (qx > -extents[0]) & (qx < extents[1]) & (qy > -extents[2]) & (qy < extents[3])
+    t_table = np.where(on_table, t_table, np.inf)
+    t_floor = plane_hits(camera, dirs, (0, 0, 1), -u(0.3, 0.8))
+    t = np.minimum(t_table, t_floor)
+    surface = np.where(t_table <= t_floor, 0, 1).astype(np.uint8)
+    if rng.random() < 0.35:  # a white board standing behind the table (Cornell has one)
+        y_board = target[1] + u(0.25, 0.9)
+        t_board = plane_hits(camera, dirs, (0, 1, 0), y_board)
+        zb = camera.centre[2] + np.where(np.isfinite(t_board), t_board, 0.0) * dirs[..., 2]
+        t_board = np.where((zb > -1.0) & (zb < u(0.2, 0.7)), t_board, np.inf)
+        surface = np.where(t_board < t, 2, surface).astype(np.uint8)
+        t = np.minimum(t, t_board)
+    t = np.where(np.isfinite(t), t, _FAR)
+    p = camera.centre + t[..., None] * dirs
+    # Texture coordinates: the table and floor in the plane, the board in its own plane.
+    tex_u = np.where(surface == 2, p[..., 0], p[..., 0])
+    tex_v = np.where(surface == 2, p[..., 2], p[..., 1])
+    return t, surface, (tex_u - target[0], tex_v - target[1])
+
+
+def _background_albedo(rng, surface, tex_uv, camera: Camera, footprint):
+    """Per-pixel colour of table, floor and board."""
+    h, w = surface.shape
+    cell = max(2 * footprint, 1e-3)
+    span = 2.4
+    n = int(min(span / cell, 1400))
+    cell = span / n
+    table, _ = table_texture(rng, n, cell)
+    floor = floor_texture(rng, max(n // 2, 64), 2 * cell)
+    mx = (tex_uv[0] + span / 2) / cell
+    my = (tex_uv[1] + span / 2) / cell
+    mx32, my32 = mx.astype(np.float32), my.astype(np.float32)
+    out = cv2.remap(table, mx32, my32, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
+    floor_img = cv2.remap(floor, mx32 / 2, my32 / 2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
+    out = np.where((surface == 1)[..., None], floor_img, out)
+    board = np.clip(rng.uniform(0.8, 1.0) * (1 + 0.03 * value_noise(rng, (h, w), 40.0)), 0, 1)
+    out = np.where((surface == 2)[..., None], board[..., None] * np.ones(3, np.float32), out)
+    # Fine grain in image space, finer than the texture's texels.
+    grain = 1 + rng.uniform(0.0, 0.04) * rng.standard_normal((h, w, 1)).astype(np.float32)
+    return (out * grain).astype(np.float32)
+
+
+def _light_direction(rng) -> np.ndarray:
+    elevation = math.radians(rng.uniform(35, 88))
+    azimuth = rng.uniform(0, 2 * math.pi)
+    return np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+
+
+def _shadow_map(heights, res, light, factor: int = 3) -> np.ndarray:
+    """Soft shadow (0 lit .. 1 shadowed) on the height field, cast by the light ``light``."""
+    n = heights.shape[0] // factor * factor
+    if n < factor:
+        return np.zeros_like(heights)
+    coarse = heights[:n, :n].reshape(n // factor, factor, n // factor, factor).max(axis=(1, 3))
+    cres = res * factor
+    horiz = math.hypot(light[0], light[1])
+    if horiz < 1e-3 or coarse.max() <= 0:
+        return np.zeros_like(heights)
+    slope = light[2] / horiz                    # rise of the light ray per metre along the ground
+    dj, di = light[0] / horiz, light[1] / horiz
+    reach = coarse.max() / slope
+    shadow = np.zeros_like(coarse)
+    for s in np.arange(1.0, reach / cres + 1.0):
+        m = np.float32([[1, 0, -dj * s], [0, 1, -di * s]])
+        shifted = cv2.warpAffine(coarse, m, coarse.shape[::-1], flags=cv2.INTER_NEAREST, borderValue=0)
+        shadow = np.maximum(shadow, (shifted - s * cres * slope > coarse + 1e-3).astype(np.float32))
+    shadow = cv2.GaussianBlur(shadow, (0, 0), 1.0)
+    full = cv2.resize(shadow, (n, n), interpolation=cv2.INTER_LINEAR)
+    out = np.zeros_like(heights)
+    out[:n, :n] = full
+    return out
+
+
+def _grasps(rng, config: SceneConfig, camera: Camera, grid: Grid, heights, parts_of, labels, z_perfect, z_table):
+    spec = config.gripper
+    width, height = config.size
+    scale = width / 640
+    max_px = spec.max_opening_px * scale
+    extra_scale = rng.uniform(*spec.extra_scale)
+    extra_m = rng.uniform(*spec.extra_m)
+    grasps, owners = [], []
+    for label, parts in enumerate(parts_of, start=1):
+        n_total = int(rng.integers(3, 10))
+        per_part = max(1, math.ceil(n_total / len(parts)))
+        for rows, cols, part in parts:
+            jaw_px = rng.uniform(*spec.jaw_px) * scale
+            ci, cj = (rows.start + rows.stop) / 2, (cols.start + cols.stop) / 2
+            wx, wy = grid.world(ci, cj)
+            _, zc = camera.project(np.array([[wx, wy, 0.0]]))
+            px_m = zc[0] / camera.fx                      # metres per pixel at the object
+            limit_m = min(spec.max_opening_m, max_px * px_m)
+            max_chord = (limit_m - extra_m) / extra_scale
+            if max_chord <= 0.003:
+                continue
+            found = antipodal_grasps(rng, part, heights[rows, cols], grid.res, spec, 0.5 * jaw_px * px_m, max_chord, per_part)
+            for g in found:
+                p = np.stack([g.p1, g.p2]) + np.array([rows.start, cols.start])
+                wx, wy = grid.world(p[:, 0], p[:, 1])
+                uv, _ = camera.project(np.stack([wx, wy, np.full(2, g.top)], 1))
+                centre = uv.mean(axis=0)
+                u, v = int(round(centre[0])), int(round(centre[1]))
+                if not (8 <= u < width - 8 and 8 <= v < height - 8) or labels[v, u] != label:
+                    continue  # off the image, or hidden behind another object
+                if not z_perfect[v, u] < z_table[v, u] - 0.002:
+                    continue
+                chord_px = float(np.linalg.norm(uv[1] - uv[0]))
+                chord_m = float(np.linalg.norm(g.p2 - g.p1)) * grid.res
+                opening = chord_px * (chord_m * extra_scale + extra_m) / chord_m
+                if opening > max_px:
+                    continue
+                d = uv[1] - uv[0]
+                grasps.append(Grasp(centre[0], centre[1], math.atan2(-d[1], d[0]), opening, jaw_px))
+                owners.append(label)
+    return grasps, owners
