@@ -10,11 +10,12 @@ import time
 
 import numpy as np
 
+from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
 from service.errors import unprocessable
+from service.images import decode_depth, decode_rgb
 from service.runner import GraspRunner, Prediction, Roi
 from service.schemas import (BasePose, CameraPose, GraspOptions, GraspResponse, GraspResult, MapsResult,
                              ModelSummary, Timing)
-from service.images import decode_depth, decode_rgb
 
 
 def encode_map(values: np.ndarray) -> str:
@@ -33,22 +34,21 @@ def maps_result(prediction: Prediction) -> MapsResult:
 
 
 def _poses(grasp, depth: np.ndarray, options: GraspOptions) -> tuple[CameraPose | None, BasePose | None]:
+    """The grasp in the camera frame (with intrinsics) and the base frame (with camera_to_base);
+    None where there is no valid depth near the grasp's centre."""
     if not options.has_intrinsics:
         return None, None
-    from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
-
     intrinsics = Intrinsics(options.fx, options.fy, options.cx, options.cy)
-    try:
-        pose = grasp_in_camera(grasp, depth, intrinsics)
-    except ValueError:
-        return None, None  # no valid depth near this grasp: no 3D pose for it
-    camera = CameraPose(position=[float(v) for v in pose.position], yaw=float(pose.yaw),
-                        opening=float(pose.opening), depth=float(pose.position[2]))
+    pose = grasp_in_camera(grasp, depth, intrinsics)
+    if pose is None:
+        return None, None
+    camera = CameraPose(position=list(pose.position), yaw=pose.yaw, quaternion=list(pose.quaternion),
+                        opening=pose.opening_m, jaw=pose.jaw_m, depth=pose.depth_m)
     transform = options.transform
     if transform is None:
         return camera, None
-    position, quaternion = camera_pose_to_base(pose, transform)
-    return camera, BasePose(position=[float(v) for v in position], quaternion=[float(v) for v in quaternion])
+    position, quaternion = camera_pose_to_base(pose.position, pose.quaternion, transform)
+    return camera, BasePose(position=list(position), quaternion=list(quaternion))
 
 
 def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, options: GraspOptions,

@@ -6,10 +6,11 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from grasp.camera import check_rigid_transform
+
 MAPS_ENCODING = "float16-base64"
 ROI_PATTERN = r"^\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*$"
 MAX_SIZE = 2048
-TRANSFORM_TOLERANCE = 1e-3  # how far from a rigid transform camera_to_base may be (rounding in clients' files)
 
 
 def _numbers(value, count: int, name: str) -> list[float]:
@@ -46,12 +47,7 @@ def parse_transform(value) -> np.ndarray | None:
     if value is None:
         return None
     matrix = np.array(_numbers(value, 16, "camera_to_base"), dtype=np.float64).reshape(4, 4)
-    if not np.allclose(matrix[3], [0, 0, 0, 1], atol=1e-9):
-        raise ValueError(f"camera_to_base's last row must be 0,0,0,1, got {matrix[3].tolist()}")
-    rotation = matrix[:3, :3]
-    if not np.allclose(rotation @ rotation.T, np.eye(3), atol=TRANSFORM_TOLERANCE) or np.linalg.det(rotation) < 0:
-        raise ValueError("camera_to_base's upper-left 3 x 3 must be a rotation (orthonormal, determinant +1)")
-    return matrix
+    return check_rigid_transform(matrix)
 
 
 class GraspOptions(BaseModel):
@@ -127,8 +123,11 @@ class GraspJSONRequest(GraspOptions):
 
 class CameraPose(BaseModel):
     position: list[float] = Field(description="x, y, z in metres in the camera's optical frame (x right, y down, z forward).")
-    yaw: float = Field(description="Rotation of the opening axis about the optical axis, radians.")
+    yaw: float = Field(description="Rotation about the optical z axis that turns +x onto the opening axis, "
+                                   "radians (= -angle: the image angle is counter-clockwise as seen).")
+    quaternion: list[float] = Field(description="That rotation as x, y, z, w.")
     opening: float = Field(description="Gripper opening in metres.")
+    jaw: float = Field(description="Jaw size in metres.")
     depth: float = Field(description="The robust depth (metres) the position was computed from.")
 
 

@@ -376,3 +376,53 @@ def test_maps_encoding_is_documented_little_endian_float16(client, scene):
     raw = base64.b64decode(maps["q"])
     assert len(raw) == 2 * maps["shape"][0] * maps["shape"][1]
     assert json.loads(json.dumps(maps)) == maps
+
+
+# ----------------------------------------------------------------- camera and robot frames
+def _rotation_from_quaternion(q):
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def test_intrinsics_and_camera_to_base_give_hand_computed_poses(client, scene):
+    rgb, depth = scene  # the disc's top is at 0.75 m, the table at 0.8 m
+    fx, fy, cx, cy = 600.0, 610.0, 320.0, 240.0
+    # A camera 1 m above the base looking straight down, its x axis along the base's -y.
+    transform = [0, -1, 0, 0.5, -1, 0, 0, 0.1, 0, 0, -1, 1.0, 0, 0, 0, 1]
+    response = post_files(client, png(rgb), depth_png(depth), roi=ROI, size=SIZE, fx=fx, fy=fy, cx=cx, cy=cy,
+                          camera_to_base=",".join(str(v) for v in transform), maps="none")
+    assert response.status_code == 200, response.text
+    best = response.json()["grasps"][0]
+    u, v, angle = best["x"], best["y"], best["angle"]
+
+    camera = best["camera"]
+    z = 0.75
+    assert camera["depth"] == pytest.approx(z, abs=1e-6)
+    assert camera["position"] == pytest.approx([(u - cx) * z / fx, (v - cy) * z / fy, z], abs=1e-6)
+    assert camera["position"] == pytest.approx([0.1, 0.025 * 600 / 610, 0.75], abs=2e-3)  # the disc's centre
+    assert camera["opening"] == pytest.approx(best["length"] * z / fx, rel=1e-6)
+    assert camera["yaw"] == pytest.approx(-angle, abs=1e-9)
+    opening_axis_camera = np.array([math.cos(angle), -math.sin(angle), 0.0])  # image (cos a, -sin a), y down
+    assert _rotation_from_quaternion(camera["quaternion"])[:, 0] == pytest.approx(opening_axis_camera, abs=1e-6)
+
+    base = best["base"]
+    px, py, pz = camera["position"]
+    assert base["position"] == pytest.approx([0.5 - py, 0.1 - px, 1.0 - pz], abs=1e-6)
+    rotation = _rotation_from_quaternion(base["quaternion"])
+    assert np.linalg.norm(base["quaternion"]) == pytest.approx(1.0, abs=1e-9)
+    assert rotation[:, 0] == pytest.approx([-opening_axis_camera[1], -opening_axis_camera[0], 0.0], abs=1e-6)
+    assert rotation[:, 2] == pytest.approx([0.0, 0.0, -1.0], abs=1e-6)  # approach: straight down
+
+
+def test_grasp_without_depth_under_it_has_no_pose(client, scene):
+    rgb, depth = scene
+    holed = depth.copy()
+    cv2.circle(holed, CENTRE, 20, 0.0, -1)
+    result = post_files(client, png(rgb), depth_png(holed), roi=ROI, fx=600, fy=600, cx=320, cy=240).json()
+    best = result["grasps"][0]
+    assert math.hypot(best["x"] - CENTRE[0], best["y"] - CENTRE[1]) < 2.0
+    assert best["camera"] is None and best["base"] is None
+    plain = post_files(client, png(rgb), depth_png(depth), roi=ROI).json()["grasps"][0]
+    assert plain["camera"] is None and plain["base"] is None  # no intrinsics, no pose
