@@ -1,0 +1,87 @@
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from grasp.metric import angle_difference
+from grasp.rectangle import Grasp
+from training.data.augment import AugmentConfig, compose, random_affine, warp_sample
+
+
+def _object_scene(h=240, w=320):
+    """An elongated object (rotated ellipse) on a table, with grasps across it."""
+    mask = np.zeros((h, w), np.uint8)
+    cv2.ellipse(mask, (170, 110), (70, 22), -25, 0, 360, 1, -1)
+    rgb = np.full((h, w, 3), 40, np.uint8)
+    rgb[mask > 0] = (200, 60, 30)
+    depth = np.where(mask > 0, 0.65, 0.7).astype(np.float32)
+    axis = math.radians(25)  # ellipse long axis, counter-clockwise as seen
+    grasps = [Grasp(170 + t * math.cos(axis), 110 - t * math.sin(axis), axis + math.pi / 2, 60, 15)
+              for t in (-40, -15, 0, 20, 45)]
+    return rgb, depth, mask, grasps
+
+
+def test_grasp_centres_stay_on_the_object():
+    rgb, depth, mask, grasps = _object_scene()
+    for seed in range(40):
+        affine = random_affine(np.random.default_rng(seed), (240, 320))
+        out_rgb, out_depth, out_grasps = warp_sample(rgb, depth, grasps, affine, (240, 320))
+        out_mask = cv2.warpAffine(mask, affine, (320, 240), flags=cv2.INTER_NEAREST)
+        assert out_grasps, "some grasps stay in view"
+        for g in out_grasps:
+            r, c = int(round(g.y)), int(round(g.x))
+            assert out_mask[r, c] == 1, (seed, g)
+            assert out_depth[r, c] == pytest.approx(0.65)  # the depth moved with the object
+            assert tuple(out_rgb[r, c]) == (200, 60, 30)  # and so did the colour
+
+
+def test_grasps_stay_across_the_object():
+    # The opening axis stays perpendicular to the object's long axis through flips and rotations.
+    rgb, depth, mask, grasps = _object_scene()
+    for seed in range(20):
+        affine = random_affine(np.random.default_rng(seed), (240, 320))
+        _, _, out_grasps = warp_sample(rgb, depth, grasps, affine, (240, 320))
+        out_mask = cv2.warpAffine(mask, affine, (320, 240), flags=cv2.INTER_NEAREST)
+        ys, xs = np.nonzero(out_mask)
+        cov = np.cov(np.stack([xs, -ys]))  # y up, to get a counter-clockwise angle
+        eigvals, eigvecs = np.linalg.eigh(cov)
+        long_axis = math.atan2(eigvecs[1, 1], eigvecs[0, 1])
+        for g in out_grasps:
+            assert angle_difference(g.angle, long_axis + math.pi / 2) < math.radians(4)
+
+
+def test_augmentation_parameters_are_within_range():
+    config = AugmentConfig()
+    flips, angles, scales = 0, [], []
+    for seed in range(300):
+        a = random_affine(np.random.default_rng(seed), (224, 224), config)
+        det = np.linalg.det(a[:, :2])
+        flips += det < 0
+        scale = math.sqrt(abs(det))
+        scales.append(scale)
+        g = Grasp(111.5, 111.5, 0.0, 10, 4).transformed(a)
+        angle = math.degrees(g.angle) if det > 0 else -math.degrees(g.angle)
+        angles.append(angle)
+    assert 100 < flips < 200  # p = 0.5
+    assert max(abs(x) for x in angles) <= 30.0 + 1e-6 and max(abs(x) for x in angles) > 25
+    assert np.allclose(scales, 1 / 0.85)
+
+
+def test_same_seed_same_augmentation_and_identity_when_disabled():
+    a = random_affine(np.random.default_rng(5), (100, 100))
+    b = random_affine(np.random.default_rng(5), (100, 100))
+    np.testing.assert_array_equal(a, b)
+    none = AugmentConfig(max_rotation_deg=0, crop_fraction=1.0, flip_probability=0)
+    np.testing.assert_allclose(random_affine(np.random.default_rng(0), (100, 100), none), np.eye(3)[:2], atol=1e-12)
+
+
+def test_compose_order_and_config_validation():
+    shift = np.array([[1.0, 0, 5], [0, 1, 0]])
+    double = np.array([[2.0, 0, 0], [0, 2, 0]])
+    g = Grasp(1, 1, 0, 2, 2).transformed(compose(shift, double))
+    assert (g.x, g.y) == (12, 2)  # shift first, then scale
+    with pytest.raises(ValueError, match="crop_fraction"):
+        AugmentConfig(crop_fraction=0)
+    with pytest.raises(ValueError, match="flip_probability"):
+        AugmentConfig(flip_probability=2)
