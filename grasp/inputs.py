@@ -79,8 +79,10 @@ def make_input(rgb, depth) -> np.ndarray:
                          "(width x height): they must be the same size")
     out = np.empty((len(CHANNELS),) + d.shape, np.float32)
     d = inpaint_depth(d)
-    out[0] = np.clip(d - d.mean(dtype=np.float64), -1.0, 1.0)
-    colour = img.astype(np.float32) / 255.0
-    colour -= colour.reshape(-1, 3).mean(axis=0, dtype=np.float64).astype(np.float32)
-    out[1:] = colour.transpose(2, 0, 1)
+    # cv2.mean accumulates in float64 and is several times faster than numpy here.
+    np.subtract(d, np.float32(cv2.mean(d)[0]), out=out[0])
+    np.clip(out[0], -1.0, 1.0, out=out[0])
+    for channel, (plane, mean) in enumerate(zip(cv2.split(img), cv2.mean(img)[:3])):
+        np.multiply(plane, np.float32(1.0 / 255.0), out=out[1 + channel], casting="unsafe")
+        out[1 + channel] -= np.float32(mean / 255.0)
     return out
