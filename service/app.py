@@ -43,6 +43,7 @@ ERROR_RESPONSES = {
         (413, "Body over the size limit, or an image over the pixel limit."),
         (415, "Unsupported content type or image format."),
         (422, "Invalid parameter, wrong channels or bit depth, size mismatch, ROI outside the image, no valid depth."),
+        (503, "The model is not loaded yet."),
     ]
 }
 GRASP_REQUEST_BODY = {
@@ -171,7 +172,7 @@ def metrics(request: Request) -> Response:
 
 
 @router.get("/model", response_model=ModelDetails, tags=["model"], summary="The loaded ONNX model and its metadata",
-            dependencies=[Depends(require_api_key)], responses={401: ERROR_RESPONSES[401]})
+            dependencies=[Depends(require_api_key)], responses={k: ERROR_RESPONSES[k] for k in (401, 503)})
 def model(runner: Annotated[GraspRunner, Depends(get_runner)]) -> ModelDetails:
     info = runner.info
     return ModelDetails(name=info.name, version=info.version, sha256=info.sha256, metadata=info.metadata,

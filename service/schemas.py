@@ -1,7 +1,7 @@
 """Request and response models of the HTTP API (they also write the OpenAPI spec)."""
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -115,9 +115,9 @@ class GraspJSONRequest(GraspOptions):
 
     rgb: str = Field(description="Base64 of the PNG or JPEG colour image (8-bit, 3 channels).")
     depth: str = Field(description="Base64 of the depth: 16-bit PNG, float32 TIFF (metres) or .npy.")
-    roi: str | list[int] | None = Field(None, examples=[[208, 128, 224, 224]],
-                                        description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent.")
-    camera_to_base: str | list[float] | None = Field(
+    roi: str | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=4, max_length=4)] | None = Field(
+        None, examples=[[208, 128, 224, 224]], description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent.")
+    camera_to_base: str | Annotated[list[float], Field(min_length=16, max_length=16)] | None = Field(
         None, description="16 numbers, the row-major 4 x 4 camera-to-robot-base transform.")
 
 
