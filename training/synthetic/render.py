@@ -47,7 +47,7 @@ class Camera:
         v = (np.arange(self.height) + 0.0 - self.cy) / self.fy
         uu, vv = np.meshgrid(u, v)
         cam = np.stack([uu, vv, np.ones_like(uu)], axis=-1)
-        return cam @ self.rotation.T
+        return (cam @ self.rotation.T).astype(np.float32)
 
     def range_factor(self) -> np.ndarray:
         """Per pixel ``|ray| / z``: Euclidean range = z-depth * this."""
@@ -91,47 +91,59 @@ def plane_hits(camera: Camera, dirs: np.ndarray, normal, offset) -> np.ndarray:
     return np.where((t > 1e-3) & np.isfinite(t), t, np.inf)
 
 
-def raymarch(camera: Camera, dirs: np.ndarray, heights: np.ndarray, grid: Grid, top: float) -> np.ndarray:
+def raymarch(camera: Camera, dirs: np.ndarray, heights: np.ndarray, grid: Grid, top: float,
+             step_cells: float = 1.0) -> np.ndarray:
     """z-depth where rays ``dirs`` (``N x 3``) first hit the height field (inf where they miss).
 
-    Rays are sampled every grid cell between the height ``top`` and the table, then the first hit
-    is refined by bisection (thin walls of a cell or more are never stepped over).
+    Rays are sampled every ``step_cells`` grid cells between the height ``top`` and the table,
+    then the first hit is refined by bisection (walls of a cell or more are not stepped over).
     """
     out = np.full(len(dirs), np.inf)
-    c = camera.centre
+    if len(dirs) == 0:
+        return out
+    # One zero cell around the grid: clipped indices then read "no object" instead of an edge.
+    padded = np.pad(heights.astype(np.float32), 1)
+    flat = padded.ravel()
+    n = padded.shape[1]
+    c = np.asarray(camera.centre, np.float64)
     for start in range(0, len(dirs), _CHUNK):
-        d = dirs[start:start + _CHUNK]
+        d = np.asarray(dirs[start:start + _CHUNK], np.float64)
         dz = np.minimum(d[:, 2], -1e-9)
         t_top = np.maximum((top - c[2]) / dz, 1e-3)
         t_bot = -c[2] / dz
-        horizontal = (t_bot - t_top) * np.hypot(d[:, 0], d[:, 1])
-        steps = int(np.clip(np.ceil(horizontal.max() / grid.res), 1, 4000)) + 1
-        frac = np.linspace(0.0, 1.0, steps + 1)
-        t = t_top[:, None] + (t_bot - t_top)[:, None] * frac[None, :]
-        hit = _below_surface(c, d, t, heights, grid)
+        # Each ray in grid units: (row, column, height) = a + t * b.
+        a = np.tile([(c[1] - grid.y0) / grid.res + 1, (c[0] - grid.x0) / grid.res + 1, c[2]], (len(d), 1))
+        b = np.stack([d[:, 1] / grid.res, d[:, 0] / grid.res, d[:, 2]], 1)
+        horizontal = (t_bot - t_top) * np.hypot(b[:, 0], b[:, 1])
+        steps = int(np.clip(np.ceil(horizontal.max() / step_cells), 1, 4000)) + 1
+        frac = np.linspace(0.0, 1.0, steps + 1, dtype=np.float32)
+        t = (t_top[:, None] + (t_bot - t_top)[:, None] * frac[None, :]).astype(np.float32)
+        a32, b32 = a.astype(np.float32), b.astype(np.float32)
+        hit = _below(a32, b32, t, flat, n, padded.shape[0])
         any_hit = hit.any(axis=1)
         first = np.argmax(hit, axis=1)
-        lo = t[np.arange(len(d)), np.maximum(first - 1, 0)]
-        hi = t[np.arange(len(d)), first]
+        rows = np.arange(len(d))
+        lo = t[rows, np.maximum(first - 1, 0)]
+        hi = t[rows, first]
         for _ in range(5):
             mid = 0.5 * (lo + hi)
-            below = _below_surface(c, d, mid[:, None], heights, grid)[:, 0]
+            below = _below(a32, b32, mid[:, None], flat, n, padded.shape[0])[:, 0]
             hi = np.where(below, mid, hi)
             lo = np.where(below, lo, mid)
         out[start:start + len(d)] = np.where(any_hit, hi, np.inf)
     return out
 
 
-def _below_surface(c, d, t, heights, grid: Grid) -> np.ndarray:
-    """Whether the ray points ``c + t d`` lie at or under the height field (nearest cell)."""
-    px = c[0] + t * d[:, 0:1]
-    py = c[1] + t * d[:, 1:2]
-    pz = c[2] + t * d[:, 2:3]
-    j = np.rint((px - grid.x0) / grid.res).astype(np.intp)
-    i = np.rint((py - grid.y0) / grid.res).astype(np.intp)
-    inside = (i >= 0) & (i < grid.size) & (j >= 0) & (j < grid.size)
-    h = heights[np.clip(i, 0, grid.size - 1), np.clip(j, 0, grid.size - 1)]
-    return inside & (pz <= h) & (h > 0)
+def _below(a, b, t, flat, n_cols, n_rows) -> np.ndarray:
+    """Whether ray samples ``a + t b`` lie at or under the (padded, flattened) height field."""
+    i = (a[:, 0:1] + t * b[:, 0:1] + 0.5).astype(np.intp)
+    j = (a[:, 1:2] + t * b[:, 1:2] + 0.5).astype(np.intp)
+    np.clip(i, 0, n_rows - 1, out=i)
+    np.clip(j, 0, n_cols - 1, out=j)
+    i *= n_cols
+    i += j
+    h = flat[i]
+    return (a[:, 2:3] + t * b[:, 2:3] <= h) & (h > 0)
 
 
 def normals_from_points(points: np.ndarray) -> np.ndarray:

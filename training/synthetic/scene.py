@@ -19,6 +19,7 @@ from training.synthetic.sensor import camera_rgb, sensor_depth
 from training.synthetic.textures import floor_texture, object_albedo, table_texture, value_noise
 
 STYLES = ("cornell", "jacquard")
+_MIN_GRASP_HEIGHT = 0.004  # metres; thinner parts are not grasped from above
 _FAR = 4.0  # metres; rays that meet nothing (above the horizon) read as holes
 
 
@@ -61,9 +62,24 @@ class Scene:
     camera: Camera
 
 
+_ATTEMPTS = 8
+
+
 def generate_scene(config: SceneConfig, seed) -> Scene:
-    """Render one scene; ``seed`` is anything ``numpy.random.default_rng`` accepts."""
+    """Render one scene with at least one grasp; ``seed``: anything ``numpy.random.default_rng`` takes.
+
+    A draw whose objects offer no visible grasp (all hidden, or too wide for the gripper) is
+    redrawn from the same generator, so the result still depends on the seed alone.
+    """
     rng = np.random.default_rng(seed)
+    for _ in range(_ATTEMPTS):
+        scene = _render_scene(rng, config)
+        if scene.grasps:
+            return scene
+    return scene
+
+
+def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
     width, height = config.size
     camera = _sample_camera(rng, config.style, width, height)
     dirs = camera.ray_directions()
@@ -107,7 +123,16 @@ def generate_scene(config: SceneConfig, seed) -> Scene:
         colours = object_albedo(rng, xl, yl, spec.radius)
         albedo[window] = np.where(occupied[..., None], colours, albedo[window])
         shine_of.append(float(rng.uniform(0.0, 1.0) ** 2))
-        parts_of.append([(window[0], window[1], part) for part in sample.parts])
+        # Grasp windows reach past the object so that the jaws' clearance can be checked.
+        pad = int(math.ceil(0.025 / res))
+        gi0, gi1, gj0, gj1 = max(i0 - pad, 0), min(i1 + pad, size), max(j0 - pad, 0), min(j1 + pad, size)
+        big = (slice(gi0, gi1), slice(gj0, gj1))
+        padded = []
+        for part in sample.parts:
+            m = np.zeros((gi1 - gi0, gj1 - gj0), bool)
+            m[i0 - gi0:i1 - gi0, j0 - gj0:j1 - gj0] = part
+            padded.append((big[0], big[1], m))
+        parts_of.append(padded)
     top = float(heights.max()) + 1e-3
 
     # ---------------------------------------------------------------- background surfaces
@@ -141,36 +166,45 @@ def generate_scene(config: SceneConfig, seed) -> Scene:
     labels[~is_obj] = 0
 
     # ---------------------------------------------------------------- shading
-    normals = np.zeros_like(points)
-    normals[..., 2] = 1.0
-    normals[surface == 2] = (0.0, -1.0, 0.0)
-    if is_obj.any():
-        rr, cc = np.nonzero(cand)
-        r0, r1, c0, c1 = max(rr.min() - 2, 0), rr.max() + 3, max(cc.min() - 2, 0), cc.max() + 3
-        local = normals_from_points(points[r0:r1, c0:c1])
-        normals[r0:r1, c0:c1] = np.where(is_obj[r0:r1, c0:c1, None], local, normals[r0:r1, c0:c1])
+    light = _light_direction(rng).astype(np.float32)
+    ambient, strength = np.float32(rng.uniform(0.25, 0.6)), np.float32(rng.uniform(0.4, 0.9))
+    # Background surfaces are flat: their Lambert term is one number per surface.
+    lambert = np.where(surface == 2, max(-light[1], 0.0), light[2]).astype(np.float32)
     colour = _background_albedo(rng, surface, tex_uv, camera, footprint)
-    obj_colour = cv2.remap(albedo, gj32, gi32, cv2.INTER_LINEAR, borderValue=0)
-    colour = np.where(is_obj[..., None], obj_colour, colour)
-    light = _light_direction(rng)
+    spec = np.zeros((height, width), np.float32)
+    shade_at = np.zeros((height, width), np.float32)
     shadow = _shadow_map(heights, res, light)
-    shade_at = cv2.remap(shadow, gj32, gi32, cv2.INTER_LINEAR, borderValue=0.0)
-    ambient, strength = rng.uniform(0.25, 0.6), rng.uniform(0.4, 0.9)
-    lambert = np.clip(normals @ light, 0.0, 1.0)
-    shine = np.asarray(shine_of, np.float32)[labels]
-    view = -dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
-    half_vec = view + light
-    half_vec /= np.linalg.norm(half_vec, axis=-1, keepdims=True)
-    spec = shine * np.clip(np.sum(normals * half_vec, axis=-1), 0, 1) ** rng.uniform(10, 60)
-    tint = 1 + rng.normal(0, 0.05, 3)
-    radiance = colour * (ambient + (1 - ambient) * lambert * (1 - strength * shade_at))[..., None] * tint
-    radiance = radiance + spec[..., None] * rng.uniform(0.3, 0.9)
-    brightness = rng.uniform(0.95, 1.4) / (ambient + (1 - ambient) * light[2])
-    rgb = camera_rgb(rng, radiance * brightness)
+    # Objects and their shadows only matter near the grid; work inside its image bounding box.
+    corners = np.array([[grid.x0, grid.y0, 0], [grid.x0 + size * res, grid.y0, 0], [grid.x0, grid.y0 + size * res, 0],
+                        [grid.x0 + size * res, grid.y0 + size * res, 0]], float)
+    corners = np.concatenate([corners, corners + [0, 0, top]])
+    uv, _ = camera.project(corners)
+    c0, r0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - 2, 0, [width, height])
+    c1, r1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + 3, 0, [width, height])
+    if r1 > r0 and c1 > c0:
+        box = (slice(r0, r1), slice(c0, c1))
+        gjb, gib = gj32[box], gi32[box]
+        shade_at[box] = cv2.remap(shadow, gjb, gib, cv2.INTER_LINEAR, borderValue=0.0)
+        obj = is_obj[box]
+        if obj.any():
+            normals = normals_from_points(points[box].astype(np.float32))
+            lambert[box] = np.where(obj, np.clip(normals @ light, 0.0, 1.0), lambert[box])
+            obj_colour = cv2.remap(albedo, gjb, gib, cv2.INTER_LINEAR, borderValue=0)
+            colour[box] = np.where(obj[..., None], obj_colour, colour[box])
+            view = -dirs[box] / np.linalg.norm(dirs[box], axis=-1, keepdims=True)
+            half_vec = view + light
+            half_vec /= np.linalg.norm(half_vec, axis=-1, keepdims=True)
+            shine = np.asarray(shine_of, np.float32)[labels[box]]
+            spec[box] = shine * np.clip(np.sum(normals * half_vec, axis=-1), 0, 1) ** np.float32(rng.uniform(10, 60))
+    tint = (1 + rng.normal(0, 0.05, 3)).astype(np.float32)
+    brightness = np.float32(rng.uniform(0.95, 1.4) / (ambient + (1 - ambient) * light[2]))
+    irradiance = (ambient + (1 - ambient) * lambert * (1 - strength * shade_at)) * brightness
+    radiance = colour * irradiance[..., None] * tint + (spec * np.float32(rng.uniform(0.3, 0.9) * brightness))[..., None]
+    rgb = camera_rgb(rng, radiance)
 
     # ---------------------------------------------------------------- depth
     z_perfect = np.where(t < _FAR, t, np.nan)
-    luma = colour @ np.array([0.299, 0.587, 0.114])
+    luma = colour @ np.array([0.299, 0.587, 0.114], np.float32)
     sensor = "kinect" if config.style == "cornell" else "stereo"
     z_sensor = sensor_depth(rng, np.nan_to_num(z_perfect, nan=_FAR), luma, spec, sensor)
     z_sensor[~np.isfinite(z_perfect)] = np.nan
@@ -224,7 +258,7 @@ def _place_objects(rng, config: SceneConfig, size_scale: float):
     spread = 0.03 if n == 1 else 0.05 + 0.025 * n
     specs, poses = [], []
     for _ in range(n):
-        spec = sample_object(rng, size_scale=size_scale)
+        spec = sample_object(rng, size_scale=size_scale * rng.uniform(1.0, 1.6))
         r = spread * math.sqrt(rng.random())
         a = rng.uniform(0, 2 * math.pi)
         specs.append(spec)
@@ -266,22 +300,23 @@ def _background(rng, camera: Camera, dirs, target):
 def _background_albedo(rng, surface, tex_uv, camera: Camera, footprint):
     """Per-pixel colour of table, floor and board."""
     h, w = surface.shape
-    cell = max(2 * footprint, 1e-3)
+    cell = max(2.5 * footprint, 1e-3)
     span = 2.4
-    n = int(min(span / cell, 1400))
+    n = int(min(span / cell, 448))
     cell = span / n
     table, _ = table_texture(rng, n, cell)
-    floor = floor_texture(rng, max(n // 2, 64), 2 * cell)
+    floor = floor_texture(rng, max(n // 4, 64), 4 * cell)
     mx = (tex_uv[0] + span / 2) / cell
     my = (tex_uv[1] + span / 2) / cell
     mx32, my32 = mx.astype(np.float32), my.astype(np.float32)
     out = cv2.remap(table, mx32, my32, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
-    floor_img = cv2.remap(floor, mx32 / 2, my32 / 2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
+    floor_img = cv2.remap(floor, mx32 / 4, my32 / 4, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
     out = np.where((surface == 1)[..., None], floor_img, out)
-    board = np.clip(rng.uniform(0.8, 1.0) * (1 + 0.03 * value_noise(rng, (h, w), 40.0)), 0, 1)
-    out = np.where((surface == 2)[..., None], board[..., None] * np.ones(3, np.float32), out)
+    if (surface == 2).any():
+        board = np.clip(rng.uniform(0.8, 1.0) * (1 + 0.03 * value_noise(rng, (h, w), 40.0)), 0, 1)
+        out = np.where((surface == 2)[..., None], board[..., None] * np.ones(3, np.float32), out)
     # Fine grain in image space, finer than the texture's texels.
-    grain = 1 + rng.uniform(0.0, 0.04) * rng.standard_normal((h, w, 1)).astype(np.float32)
+    grain = 1 + np.float32(rng.uniform(0.0, 0.04)) * rng.standard_normal((h, w, 1), dtype=np.float32)
     return (out * grain).astype(np.float32)
 
 
@@ -339,6 +374,8 @@ def _grasps(rng, config: SceneConfig, camera: Camera, grid: Grid, heights, parts
                 continue
             found = antipodal_grasps(rng, part, heights[rows, cols], grid.res, spec, 0.5 * jaw_px * px_m, max_chord, per_part)
             for g in found:
+                if g.top < _MIN_GRASP_HEIGHT:
+                    continue  # a blade lying flat: no room for the jaws under it
                 p = np.stack([g.p1, g.p2]) + np.array([rows.start, cols.start])
                 wx, wy = grid.world(p[:, 0], p[:, 1])
                 uv, _ = camera.project(np.stack([wx, wy, np.full(2, g.top)], 1))

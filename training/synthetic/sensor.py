@@ -36,10 +36,10 @@ def sensor_depth(rng: np.random.Generator, z: np.ndarray, luma: np.ndarray, shin
 
     # Axial noise, part white and part spatially correlated (the sensor's matching window).
     sigma = floor + k * z * z
-    white = rng.standard_normal((h, w))
-    corr = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), u(1.0, 3.0)).astype(np.float64)
-    corr /= max(corr.std(), 1e-9)
-    mix = u(0.2, 0.8)
+    white = rng.standard_normal((h, w), dtype=np.float32)
+    corr = cv2.GaussianBlur(rng.standard_normal((h, w), dtype=np.float32), (0, 0), u(1.0, 3.0))
+    corr /= max(float(corr[::4, ::4].std()), 1e-9)
+    mix = np.float32(u(0.2, 0.8))
     noisy = z + sigma * (mix * white + (1 - mix) * corr)
 
     # Flying pixels: on depth edges, values between the foreground and the background.
@@ -87,17 +87,18 @@ def camera_rgb(rng: np.random.Generator, linear: np.ndarray) -> np.ndarray:
     """uint8 RGB from linear radiance ``H x W x 3`` (roughly [0, 1]; brighter saturates)."""
     h, w, _ = linear.shape
     u = rng.uniform
-    img = linear * u(0.8, 1.35) * (1 + rng.normal(0, 0.06, 3))  # exposure, white balance
+    img = linear.astype(np.float32) * (u(0.8, 1.35) * (1 + rng.normal(0, 0.06, 3))).astype(np.float32)  # exposure, white balance
     if rng.random() < 0.5:  # vignetting
         yy, xx = np.mgrid[:h, :w].astype(np.float32)
         r2 = ((xx - w / 2) / w) ** 2 + ((yy - h / 2) / h) ** 2
-        img *= (1 - u(0.1, 0.5) * r2)[..., None]
-    img = np.clip(img, 0, 1) ** (1 / u(1.8, 2.4))
-    img = img * (1 - u(0.0, 0.08)) + u(0.0, 0.05)  # lifted blacks / flare
+        img *= (1 - np.float32(u(0.1, 0.5)) * r2)[..., None]
+    img = np.clip(img, 0, 1) ** np.float32(1 / u(1.8, 2.4))
+    img = img * np.float32(1 - u(0.0, 0.08)) + np.float32(u(0.0, 0.05))  # lifted blacks / flare
     sigma = u(0.0, 1.3)
     if sigma > 0.3:
         img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
-    img = img + rng.normal(0, u(0.003, 0.025), (h, w, 1)) + rng.normal(0, u(0.0, 0.012), (h, w, 3))
+    img = img + np.float32(u(0.003, 0.025)) * rng.standard_normal((h, w, 1), dtype=np.float32)
+    img = img + np.float32(u(0.0, 0.012)) * rng.standard_normal((h, w, 3), dtype=np.float32)
     out = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
     if rng.random() < 0.5:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(55, 96))])

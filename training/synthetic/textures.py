@@ -27,7 +27,11 @@ def value_noise(rng: np.random.Generator, shape: tuple[int, int], feature: float
 
 
 def random_colour(rng: np.random.Generator, palette: str = "object") -> np.ndarray:
-    """An RGB colour; objects lean to saturated or dark colours, tables to light neutral ones."""
+    """An RGB colour (float32); objects lean to saturated or dark colours, tables to light neutral ones."""
+    return _random_colour(rng, palette).astype(np.float32)
+
+
+def _random_colour(rng: np.random.Generator, palette: str) -> np.ndarray:
     if palette == "table":
         v = rng.uniform(0.55, 0.98)
         return np.clip(np.array([v, v, v]) * (1 + rng.normal(0, 0.04, 3)), 0, 1)
@@ -51,7 +55,7 @@ def table_texture(rng: np.random.Generator, size: int, cell: float, kind: str | 
     if kind == "foam":
         base = random_colour(rng, "table") * 0.3 + 0.7 * rng.uniform(0.85, 1.0)
         shade = 0.05 * value_noise(rng, shape, px(0.3)) + 0.015 * value_noise(rng, shape, px(0.01))
-        tex = base[None, None, :] * (1 + shade[..., None])
+        tex = base.astype(np.float32)[None, None, :] * (1 + shade[..., None])
         tex = _scuffs(rng, tex, cell)
     elif kind == "wood":
         hue = rng.uniform(0.05, 0.11)
@@ -63,7 +67,7 @@ def table_texture(rng: np.random.Generator, size: int, cell: float, kind: str | 
         warp = value_noise(rng, shape, px(0.15)) * px(0.02)
         grain = 0.5 + 0.5 * np.sin((along + warp) * 2 * np.pi / px(rng.uniform(0.004, 0.015)))
         t = (grain ** 2)[..., None]
-        tex = light * (1 - t) + dark * t
+        tex = light.astype(np.float32) * (1 - t) + dark.astype(np.float32) * t
         tex *= (1 + 0.05 * value_noise(rng, shape, px(0.05)))[..., None]
     elif kind == "concrete":
         v = rng.uniform(0.55, 0.85)
@@ -80,23 +84,27 @@ def table_texture(rng: np.random.Generator, size: int, cell: float, kind: str | 
     elif kind == "fabric":
         base = random_colour(rng, "object") * 0.6 + 0.25
         weave = 0.08 * value_noise(rng, shape, px(0.002), 1) + 0.05 * value_noise(rng, shape, px(0.1))
-        tex = base[None, None, :] * (1 + weave[..., None])
+        tex = base.astype(np.float32)[None, None, :] * (1 + weave[..., None])
     else:  # paper: light, plain, faint fibres
         base = random_colour(rng, "table") * 0.2 + 0.8 * rng.uniform(0.85, 1.0) * np.array([1.0, 0.99, rng.uniform(0.92, 1.0)])
-        tex = base[None, None, :] * (1 + 0.02 * value_noise(rng, shape, px(0.003), 2)[..., None])
-    return np.clip(tex, 0, 1).astype(np.float32), kind
+        tex = base.astype(np.float32)[None, None, :] * (1 + 0.02 * value_noise(rng, shape, px(0.003), 2)[..., None])
+    tex = tex.astype(np.float32, copy=False)
+    np.clip(tex, 0, 1, out=tex)
+    return tex, kind
 
 
 def _scuffs(rng, tex, cell):
-    """A few faint grey marks (the real Cornell board has them)."""
+    """A few faint grey marks (the real Cornell board has them), drawn in place."""
     size = tex.shape[0]
     for _ in range(int(rng.integers(0, 8))):
-        centre = tuple(int(c) for c in rng.integers(0, size, 2))
+        cx, cy = (int(c) for c in rng.integers(0, size, 2))
         axes = (max(1, int(rng.uniform(0.002, 0.02) / cell)), max(1, int(rng.uniform(0.001, 0.005) / cell)))
-        shade = float(rng.uniform(0.75, 0.95))
-        mark = np.zeros(tex.shape[:2], np.uint8)
-        cv2.ellipse(mark, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
-        tex[mark > 0] *= shade
+        shade = np.float32(rng.uniform(0.75, 0.95))
+        r = max(axes) + 1
+        y0, y1, x0, x1 = max(cy - r, 0), min(cy + r + 1, size), max(cx - r, 0), min(cx + r + 1, size)
+        mark = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        cv2.ellipse(mark, (cx - x0, cy - y0), axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        tex[y0:y1, x0:x1][mark > 0] *= shade
     return tex
 
 
