@@ -82,17 +82,17 @@ def test_smooth_angle_does_not_break_at_half_pi():
 
 def test_decode_top_k_distance_and_order():
     gs = [Grasp(40, 40, 0.2, 30, 20), Grasp(150, 60, -0.5, 45, 15), Grasp(100, 170, 1.0, 60, 30)]
-    maps = draw_targets(gs, (224, 224))
-    maps = GraspMaps(maps.q * np.float32(0.5), maps.cos2, maps.sin2, maps.width)
-    maps.q[np.asarray(maps.q) > 0] = 0  # rebuild q with distinct peak heights
-    for g, height in zip(gs, (0.5, 0.9, 0.7)):
-        single = draw_targets([g], (224, 224)).q
-        maps.q[single > 0] = height
+    drawn = draw_targets(gs, (224, 224))
+    q = np.zeros((224, 224), np.float32)
+    for g, height in zip(gs, (0.5, 0.9, 0.7)):  # distinct peak heights
+        q[draw_targets([g], (224, 224)).q > 0] = height
+    maps = GraspMaps(q, drawn.cos2, drawn.sin2, drawn.width)
     found = decode(maps, top_k=5)
-    assert len(found) == 3
     assert [round(f.x) for f in found] == [150, 100, 40]
     assert [f.quality for f in found] == sorted((f.quality for f in found), reverse=True)
-    assert all(f.width == pytest.approx(f.length / 2) for f in found)
+    for f, g in zip(found, (gs[1], gs[2], gs[0])):
+        assert angle_difference(f, g) < math.radians(1) and f.length == pytest.approx(g.length, abs=0.5)
+        assert f.width == pytest.approx(f.length / 2)
     assert len(decode(maps, top_k=2)) == 2
 
 
