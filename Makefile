@@ -31,3 +31,26 @@ test: $(DEV_STAMP)
 
 serve: $(SERVICE_STAMP)
 	HOST=$(HOST) PORT=$(PORT) $(BIN)/python -m service
+
+# ----------------------------------------------------------------- export, OpenAPI, Docker (the service's issue)
+WEIGHTS ?= models/cffgn-synthetic.pt
+ONNX    ?= models/cffgn-synthetic.onnx
+IMAGE   ?= cffgn-service:latest
+
+.PHONY: export openapi docker service-venv-test
+
+# Checkpoint -> ONNX next to it, with the parity check (fails above 1e-4).
+export: $(DEV_STAMP)
+	$(BIN)/python -m export --weights $(WEIGHTS) --out $(ONNX)
+
+# Rewrite the committed OpenAPI document from the app (a test fails when they differ).
+openapi: $(DEV_STAMP)
+	$(BIN)/python -m service.spec --out openapi/openapi.json
+
+# Needs a Docker engine (none on our machines: the tests lint the Dockerfile instead).
+docker:
+	docker build -f docker/Dockerfile -t $(IMAGE) .
+
+# The service tests in a fresh venv made from requirements/service.txt + pytest + httpx only.
+service-venv-test: $(DEV_STAMP)
+	$(BIN)/python -m pytest -q tests/test_service_venv.py
