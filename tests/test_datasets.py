@@ -262,3 +262,19 @@ def test_torch_dataset_resize_mode_on_jacquard(tmp_path):
     assert target[3].max() == pytest.approx(10.0 / 150.0)
     with pytest.raises(ValueError, match="crop must be"):
         GraspTorchDataset(JacquardDataset(tmp_path), crop="centre")
+
+
+def test_torch_dataset_on_real_cornell(sample_data):
+    pytest.importorskip("torch")
+    from training.data.torch_dataset import GraspTorchDataset
+    from grasp.maps import GraspMaps, decode
+    from grasp.metric import grasp_success
+    ds = CornellDataset(sample_data / "cornell")
+    test = GraspTorchDataset(ds, crop="grasps")
+    for i in range(len(test)):
+        x, target, _ = test[i]
+        gts = test.ground_truth(i)
+        assert len(gts) == len(ds.grasps(i))  # every rectangle's centre is inside the crop
+        # The targets decode to a grasp that the metric accepts against the same ground truth.
+        (best,) = decode(GraspMaps.from_array(target.numpy()))
+        assert grasp_success(best, gts)
