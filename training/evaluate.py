@@ -111,7 +111,7 @@ def _figure_samples(model, data, items, count: int) -> list[dict]:
         x, _, i = data[r["index"]]
         maps = to_maps(model(torch.as_tensor(x)[None]))[0]
         q, angle, length = smooth(maps)
-        out.append({"rgb": data.rgb(i), "q": q, "angle": angle, "length": length,
+        out.append({"rgb": data.view(i).rgb, "q": q, "angle": angle, "length": length,
                     "pred": r["grasp"], "truth": data.ground_truth(i), "correct": r["correct"]})
     return out
 

@@ -1,0 +1,114 @@
+"""Training, evaluation and ablation on tiny synthetic data in Cornell's file format."""
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from training.checkpoint import load_checkpoint
+from training.config import load_config
+from training.evaluate import main as evaluate_main
+from training.synthetic import generate_dataset
+from training.train import main as train_main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("scenes")
+    generate_dataset(out, 10, 5, "cornell", 1, 2, 1, None)
+    return out
+
+
+def _overrides(scenes: Path, out: Path, *extra: str) -> list[str]:
+    args = ["--config", str(ROOT / "training/configs/synthetic.toml"), "--set", f"data.0.root={scenes}",
+            "--set", f"out_dir={out}", "--set", "batch_size=4", "--set", "workers=0", "--set", "folds=5",
+            "--set", "val_fraction=0.25"]
+    for item in extra:
+        args += ["--set", item]
+    return args
+
+
+def _log(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_two_epochs_lower_the_loss_and_write_loadable_checkpoints(scenes, tmp_path):
+    out = tmp_path / "run"
+    assert train_main(_overrides(scenes, out, "epochs=2")) == 0
+    log = _log(out)
+    assert [r["epoch"] for r in log] == [1, 2]
+    assert log[1]["train_loss"] < log[0]["train_loss"]
+    model, config = load_checkpoint(out / "best.pt")
+    assert config["arch"] == "cffgn" and config["width_scale"] == 150.0
+    assert config["training"]["split"] == "image" and "val_accuracy" in config["metrics"]
+    q, cos2, sin2, width = model.eval()(torch.zeros(1, 4, 224, 224))
+    assert q.shape == (1, 1, 224, 224) and 0 <= q.min() and q.max() <= 1
+
+
+def test_resume_continues_where_it_stopped(scenes, tmp_path):
+    out = tmp_path / "run"
+    assert train_main(_overrides(scenes, out, "epochs=1")) == 0
+    assert train_main(_overrides(scenes, out, "epochs=2") + ["--resume"]) == 0
+    assert [r["epoch"] for r in _log(out)] == [1, 2]  # epoch 1 not repeated
+
+
+def test_same_seed_same_weights(scenes, tmp_path):
+    for name in ("a", "b"):
+        assert train_main(_overrides(scenes, tmp_path / name, "epochs=1", "augment=true")) == 0
+    a = torch.load(tmp_path / "a/last.pt", weights_only=True)
+    b = torch.load(tmp_path / "b/last.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_bad_config_is_a_clear_error(tmp_path, capsys):
+    assert train_main(["--config", str(tmp_path / "missing.toml")]) == 2
+    assert "config file not found" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="split must be one of"):
+        load_config(ROOT / "training/configs/cornell.toml", ["split=diagonal"])
+    with pytest.raises(ValueError, match="unknown config keys"):
+        load_config(ROOT / "training/configs/cornell.toml", ["learning_rate=1"])
+    assert train_main(["--config", str(ROOT / "training/configs/cornell.toml"),
+                       "--set", f"data.0.root={tmp_path / 'nowhere'}"]) == 2
+    assert "not a folder" in capsys.readouterr().err
+
+
+def test_evaluation_per_fold_and_report(scenes, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    assert train_main(_overrides(scenes, runs, "epochs=1") + ["--all-folds"]) == 0
+    capsys.readouterr()
+    report = tmp_path / "report"
+    assert evaluate_main(["--weights", str(runs), "--dataset", "synthetic", "--root", str(scenes),
+                          "--split", "image", "--report", str(report), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert len(result["folds"]) == 5 and result["n"] == 10  # every image tested exactly once
+    assert 0 <= result["accuracy"] <= 1 and result["params"] > 100_000
+    assert (report / "report.md").read_text().startswith("| Model |")
+    assert (report / "predictions.png").stat().st_size > 10_000
+    # A checkpoint trained image-wise cannot be scored object-wise: its folds would overlap.
+    assert evaluate_main(["--weights", str(runs), "--dataset", "synthetic", "--root", str(scenes),
+                          "--split", "object"]) == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_process_ddp_on_cpu(scenes, tmp_path):
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), "-m", "training.train", *_overrides(scenes, out, "epochs=1")]
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    (record,) = _log(out)
+    assert record["val_n"] == 2  # validation shards of both ranks summed back
+    load_checkpoint(out / "last.pt")
