@@ -10,6 +10,8 @@ cos / sin of twice the grasp angle, and ``width`` = opening in pixels / ``WIDTH_
   on width) and returns ``(q, angle, length_px)``.
 * ``decode`` returns the grasps at the local maxima of the smoothed Q, at least ``min_distance``
   pixels apart, above ``threshold``, best first; ``[]`` when no pixel is above the threshold.
+  Each maximum is moved to the centroid of its summit (sub-pixel; see ``find_peaks``), so a
+  returned grasp's smoothed Q is always within ``PEAK_TOLERANCE`` of its peak's.
   A decoded grasp's jaw size (``width``) is ``length / 2``.
 """
 from __future__ import annotations
@@ -167,7 +169,8 @@ def find_peaks(q: np.ndarray, top_k: int, min_distance: int, threshold: float) -
     Candidates are the maxima of their ``(2 * min_distance + 1)^2`` neighbourhood. Each peak is
     then moved to the middle of its summit, the connected region within ``PEAK_TOLERANCE`` of the
     peak value: the flat top of a long blob (a target's middle third, smoothed) otherwise peaks
-    wherever rasterisation left it a hundredth higher, up to many pixels from its centre.
+    wherever rasterisation left it a little higher, up to many pixels from its centre.
+    The centroid is kept only where it lies on the summit (else the peak pixel is).
     """
     size = 2 * min_distance + 1
     neighbourhood_max = cv2.dilate(q, cv2.getStructuringElement(cv2.MORPH_RECT, (size, size)),

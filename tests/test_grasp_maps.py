@@ -145,3 +145,24 @@ def test_decode_is_fast_at_640x480():
     for _ in range(5):
         decode(maps, top_k=5)
     assert (time.perf_counter() - start) / 5 < 0.2  # measured ~20 ms on the 2-core dev box
+
+
+def test_decoded_points_stay_on_their_summit():
+    # Smooth random hills, some overlapping: each decoded grasp sits where Q is within
+    # PEAK_TOLERANCE of the highest Q near it, never in a valley between hills.
+    import cv2
+    from grasp.maps import PEAK_TOLERANCE, smooth
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        q = np.zeros((160, 160), np.float32)
+        for _ in range(6):
+            r, c = rng.integers(10, 150, 2)
+            q[r, c] = rng.uniform(50, 150)
+        q = cv2.GaussianBlur(q, (0, 0), 6)
+        maps = GraspMaps(np.clip(q, 0, 1), np.ones_like(q), np.zeros_like(q), np.full_like(q, 0.2))
+        smoothed = smooth(maps).q
+        for g in decode(maps, top_k=6, min_distance=10, threshold=0.05):
+            r, c = int(round(g.y)), int(round(g.x))
+            nearby = smoothed[max(r - 10, 0):r + 11, max(c - 10, 0):c + 11].max()
+            assert g.quality >= nearby - PEAK_TOLERANCE - 1e-6
+            assert g.quality == pytest.approx(smoothed[r, c])
