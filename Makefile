@@ -54,3 +54,37 @@ docker:
 # The service tests in a fresh venv made from requirements/service.txt + pytest + httpx only.
 service-venv-test: $(DEV_STAMP)
 	$(BIN)/python -m pytest -q tests/test_service_venv.py
+
+# ----------------------------------------------------------------- training and evaluation
+CONFIG  ?= training/configs/cornell.toml
+DATASET ?= cornell
+ROOT    ?= data/cornell
+SPLIT   ?= image
+EPOCHS  ?= 30
+SET     ?=
+SCENES  ?= 1200
+SEED    ?= 1
+
+.PHONY: train evaluate ablation synthetic train-shipped
+
+# One model per test fold (5-fold tables); SET="epochs=50 data.0.root=/data/cornell" overrides the config.
+train: $(DEV_STAMP)
+	$(BIN)/python -m training.train --config $(CONFIG) --all-folds $(foreach s,$(SET),--set $(s))
+
+# Per-fold accuracy (mean +- std) of the runs that `make train` wrote, with report.md/json and a figure.
+evaluate: $(DEV_STAMP)
+	$(BIN)/python -m training.evaluate --weights $(or $(RUN),runs/cornell-$(SPLIT)) --dataset $(DATASET) \
+		--root $(ROOT) --split $(SPLIT) --report $(or $(RUN),runs/cornell-$(SPLIT))/report
+
+# The variants of Tables 3 and 4 under one budget.
+ablation: $(DEV_STAMP)
+	$(BIN)/python -m training.ablation --config $(CONFIG) --root $(ROOT) --epochs $(EPOCHS) --split $(SPLIT) \
+		--out runs/ablation-$(SPLIT)
+
+# Synthetic scenes in Cornell's format, and the shipped model trained on them (see models/README.md).
+synthetic: $(DEV_STAMP)
+	$(BIN)/python -m training.synthetic --out data/synthetic --n $(SCENES) --seed $(SEED) \
+		--contact-sheet data/synthetic-sheet.png
+
+train-shipped: $(DEV_STAMP)
+	$(BIN)/python -m training.train --config training/configs/synthetic.toml $(foreach s,$(SET),--set $(s))
