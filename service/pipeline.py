@@ -68,7 +68,7 @@ def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, opti
     box = options.roi_box
     roi = Roi(*box) if box is not None else Roi.default(width, height)
     roi.check_inside(width, height)
-    prediction = runner.predict(rgb, depth, roi, options.size, options.top_k)
+    prediction = runner.predict(rgb, depth, roi, options.size, options.top_k, with_maps=options.maps != "none")
 
     post_start = time.perf_counter()
     results = []
@@ -78,7 +78,7 @@ def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, opti
             x=grasp.x, y=grasp.y, angle=grasp.angle, length=grasp.length, width=grasp.width,
             quality=grasp.quality, corners=grasp.corners().tolist(), camera=camera, base=base,
         ))
-    maps = maps_result(prediction) if options.maps != "none" else None
+    maps = maps_result(prediction) if prediction.maps is not None else None
     timing = dict(prediction.timing_ms)
     timing["postprocess"] += (time.perf_counter() - post_start) * 1000
     timing["decode"] = decode_ms

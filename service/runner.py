@@ -71,7 +71,7 @@ class Prediction:
     """Grasps in the image's own pixels, the smoothed maps over the ROI (network resolution) and timings."""
 
     grasps: list[Grasp]
-    maps: SmoothedMaps
+    maps: SmoothedMaps | None  # None unless asked for
     roi: Roi
     scale: tuple[float, float]  # network pixels per image pixel, (x, y)
     timing_ms: dict[str, float] = field(default_factory=dict)
@@ -142,7 +142,8 @@ class GraspRunner:
         outputs = self.session.run(self.output_names, {self.input_name: tensor[None]})
         return GraspMaps(*(np.asarray(o, np.float32).reshape(tensor.shape[1:]) for o in outputs))
 
-    def predict(self, rgb: np.ndarray, depth: np.ndarray, roi: Roi, size: int, top_k: int = 1) -> Prediction:
+    def predict(self, rgb: np.ndarray, depth: np.ndarray, roi: Roi, size: int, top_k: int = 1,
+                with_maps: bool = True) -> Prediction:
         """Grasps for ``rgb`` (uint8 H x W x 3) and ``depth`` (float32 metres) inside ``roi``, best first."""
         timing: dict[str, float] = {}
         start = time.perf_counter()
@@ -171,6 +172,6 @@ class GraspRunner:
         found = decode(crop, top_k=top_k, min_distance=min_distance, threshold=DECODE_THRESHOLD)
         affine = back_to_image(roi, scale)
         grasps = [g.transformed(affine) for g in found]
-        maps = smooth(crop)
+        maps = smooth(crop) if with_maps else None
         timing["postprocess"] = (time.perf_counter() - start) * 1000
         return Prediction(grasps=grasps, maps=maps, roi=roi, scale=scale, timing_ms=timing)
