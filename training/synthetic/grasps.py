@@ -21,8 +21,8 @@ class GripperSpec:
     max_opening_px: float = 150.0     # at 640 px image width (the SPEC's width scale)
     jaw_px: tuple[float, float] = (18.0, 32.0)   # Cornell's jaw sizes (measured 21-37 px)
     friction_deg: float = 20.0        # half angle of the antipodal cone
-    extra_scale: tuple[float, float] = (1.05, 1.25)      # opening = chord * this + extra_m
-    extra_m: tuple[float, float] = (0.012, 0.026)
+    extra_scale: tuple[float, float] = (1.05, 1.2)       # opening = chord * this + extra_m
+    extra_m: tuple[float, float] = (0.022, 0.04)         # Cornell: a 10 px pen gets a 25-28 px opening
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ same arrays, byte for byte. Everything random comes from one ``numpy.random.Gene
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -14,11 +14,17 @@ import numpy as np
 from grasp.rectangle import Grasp
 from training.synthetic.grasps import GripperSpec, antipodal_grasps
 from training.synthetic.objects import ObjectSpec, sample_object
-from training.synthetic.render import Camera, Grid, fill_convex, normals_from_points, plane_hits, raymarch
+from training.synthetic.render import Camera, Grid, fill_convex, normals_from_points, raymarch
 from training.synthetic.sensor import camera_rgb, sensor_depth
 from training.synthetic.textures import floor_texture, object_albedo, table_texture, value_noise
 
 STYLES = ("cornell", "jacquard")
+# Cornell's labels leave a wide margin around the object (a 10 px pen gets a 25-28 px opening);
+# Jacquard's are tight (21 px on a ladder's bars) with jaw sizes of 13-77 px at 1024.
+GRIPPERS = {
+    "cornell": GripperSpec(),
+    "jacquard": GripperSpec(jaw_px=(9.0, 32.0), extra_scale=(1.0, 1.12), extra_m=(0.002, 0.01)),
+}
 _MIN_GRASP_HEIGHT = 0.004  # metres; thinner parts are not grasped from above
 _FAR = 4.0  # metres; rays that meet nothing (above the horizon) read as holes
 
@@ -32,13 +38,15 @@ class SceneConfig:
     objects_max: int = 4
     single_object_prob: float = 0.5  # Cornell shows one object; keep many such scenes
     range_depth_prob: float = 0.5    # Cornell's d.tiff holds Euclidean range, a RealSense z-depth
-    gripper: GripperSpec = field(default_factory=GripperSpec)
+    gripper: GripperSpec | None = None  # None: the style's own (see GRIPPERS)
 
     def __post_init__(self) -> None:
         if self.style not in STYLES:
             raise ValueError(f"style must be one of {', '.join(STYLES)}, got {self.style!r}")
         if not 1 <= self.objects_min <= self.objects_max:
             raise ValueError(f"need 1 <= objects_min <= objects_max, got {self.objects_min}, {self.objects_max}")
+        if self.gripper is None:
+            object.__setattr__(self, "gripper", GRIPPERS[self.style])
         if self.objects_max > 12:
             raise ValueError(f"objects_max must be at most 12, got {self.objects_max}")
 
@@ -197,7 +205,7 @@ def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
             shine = np.asarray(shine_of, np.float32)[labels[box]]
             spec[box] = shine * np.clip(np.sum(normals * half_vec, axis=-1), 0, 1) ** np.float32(rng.uniform(10, 60))
     tint = (1 + rng.normal(0, 0.05, 3)).astype(np.float32)
-    brightness = np.float32(rng.uniform(0.95, 1.4) / (ambient + (1 - ambient) * light[2]))
+    brightness = np.float32(rng.uniform(0.6, 1.05) / (ambient + (1 - ambient) * light[2]))
     irradiance = (ambient + (1 - ambient) * lambert * (1 - strength * shade_at)) * brightness
     radiance = colour * irradiance[..., None] * tint + (spec * np.float32(rng.uniform(0.3, 0.9) * brightness))[..., None]
     rgb = camera_rgb(rng, radiance)
@@ -233,10 +241,10 @@ def _sample_camera(rng, style, width, height) -> Camera:
     u = rng.uniform
     if style == "cornell":
         f = u(540.0, 620.0) * width / 640
-        distance = u(0.55, 1.2)
+        distance = u(0.65, 1.2)
         # Cornell's camera looks obliquely (about 50 degrees, measured on the samples); keep a
         # share of near top-down views for other setups.
-        tilt = math.radians(u(35, 56) if rng.random() < 0.55 else u(0, 35))
+        tilt = math.radians(u(42, 60) if rng.random() < 0.7 else u(0, 42))
     else:
         f = u(1700.0, 2600.0) * width / 1024
         distance = u(1.3, 1.7)
@@ -267,34 +275,38 @@ def _place_objects(rng, config: SceneConfig, size_scale: float):
 
 
 def _background(rng, camera: Camera, dirs, target):
-    """z-depth of the table, the floor beyond it and an optional back board; surface ids 0/1/2."""
+    """z-depth of the table, the floor beyond it and an optional back board; surface ids 0/1/2.
+
+    Also returns texture coordinates (metres, relative to the target): the table and the floor
+    in their plane, the board in its own.
+    """
     u = rng.uniform
-    t_table = plane_hits(camera, dirs, (0, 0, 1), 0.0)
-    p = camera.centre + np.where(np.isfinite(t_table), t_table, 0.0)[..., None] * dirs
+    cx, cy, cz = (np.float32(v) for v in camera.centre)
+    dx, dy, dz = dirs[..., 0], dirs[..., 1], dirs[..., 2]
+    down = np.minimum(dz, np.float32(-1e-6))          # rays at or above the horizon meet no plane
+    t_table = -cz / down
+    px, py = cx - np.float32(target[0]) + t_table * dx, cy - np.float32(target[1]) + t_table * dy
     # Table: a rectangle around the target, turned a little; beyond its edges, the floor.
     rot = u(-0.3, 0.3)
-    c, s = math.cos(rot), math.sin(rot)
-    qx = c * (p[..., 0] - target[0]) + s * (p[..., 1] - target[1])
-    qy = -s * (p[..., 0] - target[0]) + c * (p[..., 1] - target[1])
-    extents = [u(0.2, 1.0), u(0.25, 1.0), u(0.15, 0.8), u(0.4, 1.5)]  # left, right, near, far
-    on_table = (qx > -extents[0]) & (qx < extents[1]) & (qy > -extents[2]) & (qy < extents[3])
-    t_table = np.where(on_table, t_table, np.inf)
-    t_floor = plane_hits(camera, dirs, (0, 0, 1), -u(0.3, 0.8))
-    t = np.minimum(t_table, t_floor)
-    surface = np.where(t_table <= t_floor, 0, 1).astype(np.uint8)
+    c, sn = np.float32(math.cos(rot)), np.float32(math.sin(rot))
+    qx, qy = c * px + sn * py, c * py - sn * px
+    left, right, near, far = u(0.3, 1.2), u(0.3, 1.2), u(0.25, 1.0), u(0.5, 2.0)
+    on_table = (qx > -left) & (qx < right) & (qy > -near) & (qy < far) & (dz < 0)
+    t_floor = (np.float32(-u(0.3, 0.8)) - cz) / down
+    t = np.where(on_table, t_table, t_floor)
+    surface = np.where(on_table, 0, 1).astype(np.uint8)
     if rng.random() < 0.35:  # a white board standing behind the table (Cornell has one)
-        y_board = target[1] + u(0.25, 0.9)
-        t_board = plane_hits(camera, dirs, (0, 1, 0), y_board)
-        zb = camera.centre[2] + np.where(np.isfinite(t_board), t_board, 0.0) * dirs[..., 2]
-        t_board = np.where((zb > -1.0) & (zb < u(0.2, 0.7)), t_board, np.inf)
-        surface = np.where(t_board < t, 2, surface).astype(np.uint8)
-        t = np.minimum(t, t_board)
-    t = np.where(np.isfinite(t), t, _FAR)
-    p = camera.centre + t[..., None] * dirs
-    # Texture coordinates: the table and floor in the plane, the board in its own plane.
-    tex_u = np.where(surface == 2, p[..., 0], p[..., 0])
-    tex_v = np.where(surface == 2, p[..., 2], p[..., 1])
-    return t, surface, (tex_u - target[0], tex_v - target[1])
+        y_board = np.float32(target[1] + u(0.25, 0.9))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_board = (y_board - cy) / dy
+        zb = cz + t_board * dz
+        hit = (dy > 1e-6) & (zb > -1.0) & (zb < u(0.2, 0.7)) & (t_board < t)
+        surface[hit] = 2
+        t = np.where(hit, t_board, t)
+    t = np.where((dz < 0) | (surface == 2), t, np.float32(_FAR)).astype(np.float32)
+    tex_u = cx - np.float32(target[0]) + t * dx
+    tex_v = np.where(surface == 2, cz + t * dz, cy - np.float32(target[1]) + t * dy)
+    return t, surface, (tex_u, tex_v)
 
 
 def _background_albedo(rng, surface, tex_uv, camera: Camera, footprint):
@@ -306,9 +318,8 @@ def _background_albedo(rng, surface, tex_uv, camera: Camera, footprint):
     cell = span / n
     table, _ = table_texture(rng, n, cell)
     floor = floor_texture(rng, max(n // 4, 64), 4 * cell)
-    mx = (tex_uv[0] + span / 2) / cell
-    my = (tex_uv[1] + span / 2) / cell
-    mx32, my32 = mx.astype(np.float32), my.astype(np.float32)
+    mx32 = ((tex_uv[0] + np.float32(span / 2)) / np.float32(cell)).astype(np.float32)
+    my32 = ((tex_uv[1] + np.float32(span / 2)) / np.float32(cell)).astype(np.float32)
     out = cv2.remap(table, mx32, my32, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
     floor_img = cv2.remap(floor, mx32 / 4, my32 / 4, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
     out = np.where((surface == 1)[..., None], floor_img, out)
@@ -360,7 +371,7 @@ def _grasps(rng, config: SceneConfig, camera: Camera, grid: Grid, heights, parts
     extra_m = rng.uniform(*spec.extra_m)
     grasps, owners = [], []
     for label, parts in enumerate(parts_of, start=1):
-        n_total = int(rng.integers(3, 10))
+        n_total = int(rng.integers(3, 10) if config.style == "cornell" else rng.integers(8, 30))
         per_part = max(1, math.ceil(n_total / len(parts)))
         for rows, cols, part in parts:
             jaw_px = rng.uniform(*spec.jaw_px) * scale
@@ -372,7 +383,8 @@ def _grasps(rng, config: SceneConfig, camera: Camera, grid: Grid, heights, parts
             max_chord = (limit_m - extra_m) / extra_scale
             if max_chord <= 0.003:
                 continue
-            found = antipodal_grasps(rng, part, heights[rows, cols], grid.res, spec, 0.5 * jaw_px * px_m, max_chord, per_part)
+            found = antipodal_grasps(rng, part, heights[rows, cols], grid.res, spec, 0.5 * jaw_px * px_m, max_chord, per_part,
+                                     n_samples=160 if config.style == "cornell" else 400)
             for g in found:
                 if g.top < _MIN_GRASP_HEIGHT:
                     continue  # a blade lying flat: no room for the jaws under it

@@ -25,17 +25,17 @@ def sensor_depth(rng: np.random.Generator, z: np.ndarray, luma: np.ndarray, shin
     if style not in SENSOR_STYLES:
         raise ValueError(f"unknown sensor style {style!r}; choose one of {', '.join(SENSOR_STYLES)}")
     h, w = z.shape
-    z = z.astype(np.float64)
+    z = z.astype(np.float32)
     u = rng.uniform
     if style == "kinect":
-        k, floor, q = u(0.6e-3, 2.4e-3), u(0.0, 0.5e-3), (u(350.0, 3000.0) if rng.random() < 0.6 else None)
+        k, floor, q = u(0.4e-3, 1.8e-3), u(0.0, 0.4e-3), (u(350.0, 3000.0) if rng.random() < 0.6 else None)
         shadow_px, p_fly, p_edge = int(rng.integers(0, 9)), u(0.0, 0.5), u(0.0, 0.6)
     else:
-        k, floor, q = u(0.5e-3, 1.5e-3), u(0.0, 0.5e-3), u(1800.0, 3200.0)
+        k, floor, q = u(0.05e-3, 0.3e-3), u(0.0, 0.2e-3), u(1800.0, 3200.0)
         shadow_px, p_fly, p_edge = int(rng.integers(0, 4)), u(0.0, 0.3), u(0.1, 0.7)
 
     # Axial noise, part white and part spatially correlated (the sensor's matching window).
-    sigma = floor + k * z * z
+    sigma = np.float32(floor) + np.float32(k) * z * z
     white = rng.standard_normal((h, w), dtype=np.float32)
     corr = cv2.GaussianBlur(rng.standard_normal((h, w), dtype=np.float32), (0, 0), u(1.0, 3.0))
     corr /= max(float(corr[::4, ::4].std()), 1e-9)
@@ -43,12 +43,12 @@ def sensor_depth(rng: np.random.Generator, z: np.ndarray, luma: np.ndarray, shin
     noisy = z + sigma * (mix * white + (1 - mix) * corr)
 
     # Flying pixels: on depth edges, values between the foreground and the background.
-    z32 = z.astype(np.float32)
-    near = cv2.erode(z32, np.ones((3, 3), np.uint8)).astype(np.float64)
-    far = cv2.dilate(z32, np.ones((3, 3), np.uint8)).astype(np.float64)
+    z32 = z
+    near = cv2.erode(z32, np.ones((3, 3), np.uint8))
+    far = cv2.dilate(z32, np.ones((3, 3), np.uint8))
     edge = (far - near) > (0.006 + 0.01 * z)
-    fly = edge & (rng.random((h, w)) < p_fly)
-    noisy[fly] = near[fly] + rng.random(int(fly.sum())) * (far[fly] - near[fly])
+    fly = edge & (rng.random((h, w), dtype=np.float32) < p_fly)
+    noisy[fly] = near[fly] + rng.random(int(fly.sum()), dtype=np.float32) * (far[fly] - near[fly])
 
     holes = np.zeros((h, w), bool)
     # Projector shadow: background just beside (on one side of) a nearer surface is not lit.
@@ -58,11 +58,11 @@ def sensor_depth(rng: np.random.Generator, z: np.ndarray, luma: np.ndarray, shin
             kernel[0, :shadow_px] = 1      # nearest surface among the pixels to the left
         else:
             kernel[0, shadow_px + 1:] = 1  # ... or to the right
-        side_near = cv2.erode(z32, kernel, borderType=cv2.BORDER_REPLICATE).astype(np.float64)
+        side_near = cv2.erode(z32, kernel, borderType=cv2.BORDER_REPLICATE)
         holes |= (z - side_near) > (0.01 + 0.01 * z)
     # Ragged holes along edges.
     edge_wide = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    holes |= edge_wide & (rng.random((h, w)) < p_edge)
+    holes |= edge_wide & (rng.random((h, w), dtype=np.float32) < p_edge)
     # Dark and shiny surfaces, in blobs rather than single pixels.
     blob = value_noise(rng, (h, w), u(4.0, 20.0), 2)
     holes |= (luma < u(0.02, 0.12)) & (blob > u(-0.5, 0.5))
@@ -78,7 +78,8 @@ def sensor_depth(rng: np.random.Generator, z: np.ndarray, luma: np.ndarray, shin
         holes[:, : int(rng.integers(1, 10))] = True
 
     if q is not None:  # disparity quantisation: steps of z^2 / q metres
-        noisy = q / np.maximum(np.rint(q / np.maximum(noisy, 1e-3)), 1.0)
+        q32 = np.float32(q)
+        noisy = q32 / np.maximum(np.rint(q32 / np.maximum(noisy, np.float32(1e-3))), np.float32(1.0))
     noisy[holes | ~np.isfinite(z)] = np.nan
     return noisy.astype(np.float32)
 
@@ -89,8 +90,7 @@ def camera_rgb(rng: np.random.Generator, linear: np.ndarray) -> np.ndarray:
     u = rng.uniform
     img = linear.astype(np.float32) * (u(0.8, 1.35) * (1 + rng.normal(0, 0.06, 3))).astype(np.float32)  # exposure, white balance
     if rng.random() < 0.5:  # vignetting
-        yy, xx = np.mgrid[:h, :w].astype(np.float32)
-        r2 = ((xx - w / 2) / w) ** 2 + ((yy - h / 2) / h) ** 2
+        r2 = (((np.arange(h, dtype=np.float32) - h / 2) / h) ** 2)[:, None] + (((np.arange(w, dtype=np.float32) - w / 2) / w) ** 2)[None, :]
         img *= (1 - np.float32(u(0.1, 0.5)) * r2)[..., None]
     img = np.clip(img, 0, 1) ** np.float32(1 / u(1.8, 2.4))
     img = img * np.float32(1 - u(0.0, 0.08)) + np.float32(u(0.0, 0.05))  # lifted blacks / flare
@@ -98,7 +98,9 @@ def camera_rgb(rng: np.random.Generator, linear: np.ndarray) -> np.ndarray:
     if sigma > 0.3:
         img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
     img = img + np.float32(u(0.003, 0.025)) * rng.standard_normal((h, w, 1), dtype=np.float32)
-    img = img + np.float32(u(0.0, 0.012)) * rng.standard_normal((h, w, 3), dtype=np.float32)
+    # Colour noise is coarser than the pixels (demosaicing spreads it): draw it at half size.
+    chroma = rng.standard_normal(((h + 1) // 2, (w + 1) // 2, 3), dtype=np.float32)
+    img = img + np.float32(u(0.0, 0.012)) * cv2.resize(chroma, (w, h), interpolation=cv2.INTER_LINEAR)
     out = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
     if rng.random() < 0.5:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(55, 96))])
