@@ -27,7 +27,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--name", help="model name in the metadata (default: the output file's stem)")
     parser.add_argument("--seed", type=int, default=0, help="initialisation seed with --arch (default 0)")
     parser.add_argument("--int8", action="store_true", help="also write FILE.int8.onnx (static quantisation)")
-    parser.add_argument("--calibration", type=Path, action="append",
+    parser.add_argument("--calibration", action="append",
                         help="dataset root for --int8 calibration and accuracy (repeatable; 'kind:path' or path)")
     parser.add_argument("--threads", type=int, default=0, help="onnxruntime threads for the --int8 timing")
     return parser.parse_args(argv)
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     if args.int8:
         from export.quantize import quantize_report
 
-        return quantize_report(model, args.out, args.calibration or [], threads=args.threads)
+        return quantize_report(args.out, args.calibration or [], threads=args.threads)
     return 0
 
 

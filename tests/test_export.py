@@ -138,3 +138,21 @@ def test_service_serves_the_exported_model(exported_cffgn, sample_data):
     assert result["maps"]["shape"] == [280, 320]
     for grasp in result["grasps"]:  # an untrained net may find none; any it finds lie in the ROI
         assert 160 <= grasp["x"] <= 480 and 100 <= grasp["y"] <= 380
+
+
+def test_int8_reports_accuracy_and_speed_and_keeps_it_only_where_faster(exported_cffgn, sample_data, capsys):
+    from export.quantize import quantize_report
+
+    code = quantize_report(exported_cffgn, [f"cornell:{sample_data / 'cornell'}"], threads=1)
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    assert "int8: accuracy" in printed and "change" in printed
+    speedup = float(printed.split("speed-up x")[1].split()[0])
+    int8 = exported_cffgn.with_name(exported_cffgn.stem + ".int8.onnx")
+    assert int8.exists() == (speedup > 1.0)
+    if int8.exists():
+        metadata = _metadata(int8)
+        assert metadata["architecture"] == "cffgn" and "int8" in metadata["quantisation"]
+    else:
+        assert "not faster on this CPU" in printed
+    assert quantize_report(exported_cffgn, []) == 2
