@@ -13,6 +13,9 @@ import numpy as np
 from grasp.constants import CHANNELS
 
 _INPAINT_RADIUS = 1
+# How make_input normalises, in words: stored in checkpoints' configs and ONNX metadata.
+NORMALISATION = ("depth: holes inpainted, d - mean(d) clipped to [-1, 1] (metres); "
+                 "rgb: rgb / 255 minus its per-channel mean over the image")
 
 
 def hole_mask(depth: np.ndarray) -> np.ndarray:

@@ -31,7 +31,8 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from grasp.constants import WIDTH_SCALE
+from grasp.constants import CHANNELS, WIDTH_SCALE
+from grasp.inputs import NORMALISATION
 from training.checkpoint import save_checkpoint
 from training.config import TrainConfig, load_config
 from training.sources import build_split_datasets
@@ -87,8 +88,8 @@ def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
         "model": cfg.model,
         "width_scale": WIDTH_SCALE,
         "input_size": cfg.input_size,
-        "normalisation": "depth: inpaint, d - mean(d) clipped to [-1, 1]; rgb: rgb/255 - per-channel mean",
-        "channels": ["depth", "r", "g", "b"],
+        "normalisation": NORMALISATION,
+        "channels": list(CHANNELS),
         "training": cfg.to_dict(),
         "data": [f"{d.kind}:{d.root}" for d in cfg.data],
         **extra,
