@@ -15,25 +15,31 @@ from functools import partial
 from typing import Annotated
 
 import anyio
+import cv2
 from fastapi import APIRouter, Depends, FastAPI, Query, Request, Security
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.security import APIKeyHeader
+from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
+from grasp.rectangle import Grasp
 from service.errors import ServiceError, bad_request, unprocessable, unsupported
+from service.images import decode_rgb
 from service.limits import BodyLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
+from service.overlay import draw_grasps
 from service.pipeline import handle_grasp
 from service.runner import GraspRunner
 from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,
                              Readiness)
-from service.settings import Settings
+from service.settings import REPO_ROOT, Settings
 
 API_KEY_HEADER = "X-API-Key"
+STATIC_DIR = REPO_ROOT / "service" / "static"  # the page at GET / (plain HTML + JS, no build step)
 IMAGE_PARTS = ("rgb", "depth")
 ERROR_RESPONSES = {
     status: {"model": ErrorResponse, "description": description}
@@ -130,7 +136,7 @@ def _base64(value: str, part: str) -> bytes:
 async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, bytes, GraspOptions]:
     try:
         document = json.loads(await request.body())
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
         raise bad_request("invalid_json", f"the body is not valid JSON: {error}") from None
     if not isinstance(document, dict):
         raise bad_request("invalid_json", "the JSON body must be an object with fields 'rgb' and 'depth'")
@@ -146,8 +152,39 @@ async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, b
     return _base64(parsed.rgb, "rgb"), _base64(parsed.depth, "depth"), parsed
 
 
+async def _grasp_inputs(request: Request, options: GraspOptions) -> tuple[bytes, bytes, GraspOptions]:
+    """The two images and the parameters of a /grasp-style request, multipart or JSON."""
+    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    try:
+        if content_type == "multipart/form-data":
+            rgb, depth = await _multipart_images(request)
+            return rgb, depth, options
+        if content_type == "application/json":
+            return await _json_request(request, options)
+        raise unsupported("unsupported_media_type",
+                          f"Content-Type must be multipart/form-data or application/json, got '{content_type}'")
+    except ClientDisconnect:
+        raise bad_request("client_disconnected", "the request body ended early") from None
+
+
+def _overlay_png(runner: GraspRunner, rgb: bytes, depth: bytes, options: GraspOptions, max_pixels: int) -> bytes:
+    """The colour image with the grasps of one /grasp request drawn on it, as PNG bytes."""
+    result = handle_grasp(runner, rgb, depth, options.model_copy(update={"maps": "none"}), max_pixels)
+    grasps = [Grasp(g.x, g.y, g.angle, g.length, g.width, g.quality) for g in result.grasps]
+    drawn = draw_grasps(decode_rgb(rgb, max_pixels), grasps)
+    ok, data = cv2.imencode(".png", cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError("cv2 could not encode the overlay")
+    return data.tobytes()
+
+
 # ----------------------------------------------------------------- routes
 router = APIRouter()
+
+
+@router.get("/", include_in_schema=False)
+def page() -> FileResponse:
+    return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
 
 @router.get("/health", response_model=Health, tags=["operations"], summary="The process is alive")
@@ -187,21 +224,27 @@ async def grasp(request: Request, options: Annotated[GraspOptions, Query()],
                 settings: Annotated[Settings, Depends(get_settings)]) -> GraspResponse:
     """Send `rgb` and `depth` as multipart files (parameters in the query string), or as base64
     fields of a JSON body (parameters as fields). Pixel values come back in the image as sent."""
-    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    try:
-        if content_type == "multipart/form-data":
-            rgb, depth = await _multipart_images(request)
-        elif content_type == "application/json":
-            rgb, depth, options = await _json_request(request, options)
-        else:
-            raise unsupported("unsupported_media_type",
-                              f"Content-Type must be multipart/form-data or application/json, got '{content_type}'")
-    except ClientDisconnect:
-        raise bad_request("client_disconnected", "the request body ended early") from None
+    rgb, depth, options = await _grasp_inputs(request, options)
     work = partial(handle_grasp, runner, rgb, depth, options, settings.max_pixels)
     response = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
     request.app.state.metrics.observe_stages(response.timing_ms.model_dump())
     return response
+
+
+@router.post("/grasp/overlay", tags=["grasp"], summary="The grasps drawn on the colour image, as PNG",
+             dependencies=[Depends(require_api_key)], response_class=Response,
+             responses={200: {"content": {"image/png": {}}, "description": "The RGB image with the grasps drawn."},
+                        **ERROR_RESPONSES},
+             openapi_extra={"requestBody": GRASP_REQUEST_BODY})
+async def grasp_overlay(request: Request, options: Annotated[GraspOptions, Query()],
+                        runner: Annotated[GraspRunner, Depends(get_runner)],
+                        settings: Annotated[Settings, Depends(get_settings)]) -> Response:
+    """The same inputs as POST /grasp; the answer is the colour image with the top `top_k` grasps
+    drawn (opening sides green, jaws red, the best one's centre yellow)."""
+    rgb, depth, options = await _grasp_inputs(request, options)
+    work = partial(_overlay_png, runner, rgb, depth, options, settings.max_pixels)
+    png = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
+    return Response(png, media_type="image/png")
 
 
 # ----------------------------------------------------------------- the app
@@ -251,6 +294,7 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     app.state.runner = runner
     app.state.metrics = Metrics()
     app.include_router(router)
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     _install_error_handlers(app)
     # Added last = outermost: metrics see everything, the body limit runs before any route reads.
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)

@@ -150,7 +150,10 @@ def _check_complete(data: bytes, kind: str, part: str) -> None:
 
 
 def _imdecode(data: bytes, part: str) -> np.ndarray:
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        image = None
     if image is None:
         raise bad_request("undecodable_image", f"{part}: the image data cannot be decoded (corrupt or truncated)")
     return image

@@ -136,6 +136,15 @@ def test_grasp_comes_back_in_the_pixels_of_the_image_as_sent(client, scene, roi,
     assert np.allclose(decode_map(maps, "width"), best["length"], rtol=0.02)
 
 
+@pytest.mark.parametrize("roi,size", [("0,0,1,1", 64), ("10,0,3,480", 256), ("0,0,640,480", 32)])
+def test_extreme_rois_and_sizes_are_served(client, scene, roi, size):
+    response = post_files(client, png(scene[0]), depth_png(scene[1]), roi=roi, size=size)
+    assert response.status_code == 200, response.text
+    box = [int(v) for v in roi.split(",")]
+    scale = size / max(box[2], box[3])
+    assert response.json()["maps"]["shape"] == [max(1, round(box[3] * scale)), max(1, round(box[2] * scale))]
+
+
 def test_top_k_and_empty_scene(client):
     rgb, depth = disc_scene(centre=(360, 220))
     cv2.circle(rgb, (450, 300), 14, (255, 255, 255), -1)
@@ -248,6 +257,8 @@ def test_missing_parts_and_wrong_bodies(client, scene):
     assert_error(client.post("/grasp", content=b"{not json", headers={"content-type": "application/json"}),
                  400, "invalid_json")
     assert_error(client.post("/grasp", json=[1, 2]), 400, "invalid_json")
+    assert_error(client.post("/grasp", content=b"[" * 100_000, headers={"content-type": "application/json"}),
+                 400, "invalid_json")
     assert_error(client.post("/grasp", json={"rgb": "AAAA"}), 400, "missing_part")
     assert_error(client.post("/grasp", json={"rgb": "not base64!", "depth": "AAAA"}), 400, "invalid_base64")
     body = {"rgb": base64.b64encode(good_rgb).decode(), "depth": base64.b64encode(good_depth).decode()}
@@ -426,3 +437,29 @@ def test_grasp_without_depth_under_it_has_no_pose(client, scene):
     assert best["camera"] is None and best["base"] is None
     plain = post_files(client, png(rgb), depth_png(depth), roi=ROI).json()["grasps"][0]
     assert plain["camera"] is None and plain["base"] is None  # no intrinsics, no pose
+
+
+def test_garbage_behind_every_magic_number_is_a_4xx(client, scene):
+    """Random and cut-off files of each accepted format: always a JSON 4xx, never a server error."""
+    rng = np.random.default_rng(0)
+    rgb, depth = scene
+    good = {"png": png(rgb), "jpeg": jpeg(rgb), "tiff": depth_tiff(depth), "npy": npy(depth),
+            "png16": depth_png(depth)}
+    payloads = []
+    for data in good.values():
+        for cut in (8, 16, 33, 100, len(data) // 3):
+            payloads.append(data[:cut])
+        noisy = bytearray(data)
+        positions = rng.integers(8, len(noisy), 40)
+        noisy[positions[0]:positions[0] + 1] = b"\xff"
+        for p in positions:
+            noisy[p] = rng.integers(0, 256)
+        payloads.append(bytes(noisy))
+        payloads.append(data[:8] + rng.integers(0, 256, 300, dtype=np.uint8).tobytes())
+    for payload in payloads:
+        for files in ({"rgb": ("r", payload), "depth": ("d", good["png16"])},
+                      {"rgb": ("r", good["png"]), "depth": ("d", payload)}):
+            response = client.post("/grasp", files=files, params={"maps": "none"})
+            assert response.status_code in (200, 400, 413, 415, 422), response.text
+            if response.status_code != 200:  # a corrupted pixel can still decode; anything else is refused
+                assert set(response.json()) == {"error", "detail"}
