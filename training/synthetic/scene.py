@@ -241,7 +241,7 @@ def _sample_camera(rng, style, width, height) -> Camera:
     u = rng.uniform
     if style == "cornell":
         f = u(540.0, 620.0) * width / 640
-        distance = u(0.65, 1.2)
+        distance = u(0.7, 1.25)  # Cornell's samples: 1.0-1.1 m at the image centre
         # Cornell's camera looks obliquely (about 50 degrees, measured on the samples); keep a
         # share of near top-down views for other setups.
         tilt = math.radians(u(42, 60) if rng.random() < 0.7 else u(0, 42))

@@ -64,8 +64,8 @@ def table_texture(rng: np.random.Generator, size: int, cell: float, kind: str | 
         yy, xx = np.mgrid[:size, :size].astype(np.float32)
         theta = rng.uniform(0, np.pi)
         along = xx * np.cos(theta) + yy * np.sin(theta)
-        warp = value_noise(rng, shape, px(0.15)) * px(0.02)
-        grain = 0.5 + 0.5 * np.sin((along + warp) * 2 * np.pi / px(rng.uniform(0.004, 0.015)))
+        warp = value_noise(rng, shape, px(0.3), 2) * px(rng.uniform(0.005, 0.02))
+        grain = 0.5 + 0.5 * np.sin((along + warp) * 2 * np.pi / px(rng.uniform(0.008, 0.03)))
         t = (grain ** 2)[..., None]
         tex = light.astype(np.float32) * (1 - t) + dark.astype(np.float32) * t
         tex *= (1 + 0.05 * value_noise(rng, shape, px(0.05)))[..., None]
