@@ -105,7 +105,7 @@ def main(argv=None) -> int:
                 line += " base xyz=" + ",".join(f"{v:.4f}" for v in g["base"]["position"])
             print(line)
     if args.save:
-        image = cv2.imread(str(args.rgb), cv2.IMREAD_COLOR)
+        image = cv2.imread(str(args.rgb), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)  # as the service decodes
         if image is None:
             print(f"error: cannot read {args.rgb} to draw on", file=sys.stderr)
             return 1
