@@ -229,8 +229,8 @@ def summary_rows(model: nn.Module, height: int, width: int, depth: int = 2) -> l
     macs = layer_macs(model, height, width)
     rows = []
     for name, module in model.named_modules():
-        if not name or name.count(".") >= depth:
-            continue
+        if not name or name.count(".") >= depth or isinstance(module, nn.Identity):
+            continue  # Identity: a module the variant leaves out
         params = count_parameters(module)
         module_macs = sum(v for k, v in macs.items() if k == name or k.startswith(name + "."))
         rows.append((name, params, module_macs))
