@@ -113,6 +113,9 @@ class GraspRunner:
         content = path.read_bytes()
         self.session = ort.InferenceSession(content, sess_options=options, providers=["CPUExecutionProvider"])
         self.input_name = self.session.get_inputs()[0].name
+        # A model exported with a fixed height and width can only serve inputs of that size.
+        dims = self.session.get_inputs()[0].shape
+        self.fixed_size = tuple(dims[2:4]) if len(dims) == 4 and all(isinstance(d, int) for d in dims[2:4]) else None
         names = [o.name for o in self.session.get_outputs()]
         self.output_names = list(OUTPUT_NAMES) if set(OUTPUT_NAMES) <= set(names) else names[:4]
         if len(self.output_names) != 4:
@@ -134,7 +137,8 @@ class GraspRunner:
 
     def warm_up(self, size: int = CROP_SIZE) -> None:
         """One inference at the default size, so the first request does not pay for the session's set-up."""
-        self.infer(np.zeros((4, size, size), np.float32))
+        height, width = self.fixed_size or (size, size)
+        self.infer(np.zeros((4, height, width), np.float32))
         self.warm = True
 
     def infer(self, tensor: np.ndarray) -> GraspMaps:
@@ -158,6 +162,12 @@ class GraspRunner:
             _resized(rgb_crop, shape, cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR),
             _resized(depth_crop, shape, cv2.INTER_NEAREST),  # nearest: holes stay holes for the inpainting
         )
+        if self.fixed_size and (padded(shape[0]), padded(shape[1])) != self.fixed_size:
+            raise unprocessable(
+                "unsupported_size",
+                f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs; the roi at size {size} "
+                f"gives {padded(shape[0])} x {padded(shape[1])} (choose roi and size to match)",
+            )
         full = np.zeros((4, padded(shape[0]), padded(shape[1])), np.float32)
         full[:, :shape[0], :shape[1]] = tensor
         timing["preprocess"] = (time.perf_counter() - start) * 1000

@@ -364,6 +364,33 @@ def test_app_fails_clearly_on_a_missing_model(tmp_path):
             pass
 
 
+def test_a_fixed_size_model_refuses_other_sizes_clearly(tmp_path, scene):
+    pytest.importorskip("onnx")
+    from tests.test_service_support import build_controlled_model
+
+    fixed = build_controlled_model(tmp_path / "fixed.onnx", height=224, width=224)
+    with TestClient(create_app(Settings(model_path=fixed, threads=1))) as fixed_client:
+        ok = post_files(fixed_client, png(scene[0]), depth_png(scene[1]), roi="300,150,224,224")
+        assert ok.status_code == 200 and math.hypot(ok.json()["grasps"][0]["x"] - 400,
+                                                    ok.json()["grasps"][0]["y"] - 260) < 2
+        assert_error(post_files(fixed_client, png(scene[0]), depth_png(scene[1]), size=320), 422, "unsupported_size")
+
+
+def test_the_shipped_model_serves(scene):
+    from service.settings import DEFAULT_MODEL
+
+    if not DEFAULT_MODEL.is_file():
+        pytest.skip("models/cffgn-synthetic.onnx is not committed yet")
+    with TestClient(create_app(Settings(threads=1))) as shipped:  # the default settings load it
+        model = shipped.get("/model").json()
+        assert model["metadata"]["architecture"] == "cffgn"
+        assert model["metadata"]["width_scale"] == "150.0"
+        result = post_files(shipped, png(scene[0]), depth_png(scene[1]), roi=ROI, top_k=5).json()
+    assert result["model"]["name"] == model["name"]
+    for grasp in result["grasps"]:
+        assert 300 <= grasp["x"] <= 500 and 180 <= grasp["y"] <= 330
+
+
 # ----------------------------------------------------------------- settings
 def test_settings_from_the_environment(tmp_path):
     settings = Settings.from_env({"CFFGN_MODEL": str(tmp_path / "m.onnx"), "CFFGN_THREADS": "3",
