@@ -1,0 +1,46 @@
+"""Where the benchmarked ONNX models come from: the shipped model when it exists, otherwise (and
+for the references) a freshly initialised network exported with ``python -m export --arch``."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.scene import REPO_ROOT
+
+SHIPPED_MODEL = REPO_ROOT / "models" / "cffgn-synthetic.onnx"
+
+
+@dataclass(frozen=True)
+class ModelFile:
+    arch: str
+    path: Path
+    source: str  # "shipped" or "fresh" (randomly initialised, seed 0): said in every report
+
+    def describe(self) -> str:
+        origin = "the shipped model" if self.source == "shipped" else "freshly initialised weights (seed 0)"
+        return f"{self.arch}: {self.path} ({origin})"
+
+
+def export_fresh(arch: str, out: Path) -> Path:
+    """Export a freshly initialised ``arch`` to ``out`` (reused when it is already there)."""
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = subprocess.run([sys.executable, "-m", "export", "--arch", arch, "--out", str(out)],
+                            cwd=REPO_ROOT, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(f"python -m export --arch {arch} failed:\n{result.stderr[-2000:]}")
+    return out
+
+
+def cffgn_model(workdir: Path, shipped: Path = SHIPPED_MODEL) -> ModelFile:
+    """The shipped CFFGN model, or a fresh export of ``cffgn`` into ``workdir`` when it is absent."""
+    if shipped.is_file():
+        return ModelFile("cffgn", shipped, "shipped")
+    return ModelFile("cffgn", export_fresh("cffgn", workdir / "cffgn-fresh.onnx"), "fresh")
+
+
+def reference_model(arch: str, workdir: Path) -> ModelFile:
+    return ModelFile(arch, export_fresh(arch, workdir / f"{arch}-fresh.onnx"), "fresh")

@@ -1,0 +1,70 @@
+"""A synthetic RGB-D scene to measure with, and the page's bundled example made from it.
+
+``python -m bench.scene`` rewrites service/static/examples/ (scene-rgb.png + scene-depth.png):
+scene 2 of seed 7 from ``training.synthetic`` (2-3 objects, Cornell-like 640 x 480), cropped to its
+centre 320 x 240 to stay small, depth as 16-bit PNG in millimetres (holes = 0).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+EXAMPLE_DIR = REPO_ROOT / "service" / "static" / "examples"
+EXAMPLE_RGB = "scene-rgb.png"
+EXAMPLE_DEPTH = "scene-depth.png"
+DEPTH_SCALE = 0.001  # metres per unit of the 16-bit depth PNG (what the service assumes by default)
+SCENE_SEED, SCENE_INDEX = 7, 2
+
+
+def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb uint8 480 x 640 x 3, depth float32 metres with NaN holes) of one synthetic scene."""
+    from training.synthetic import SceneConfig, generate_scene, scene_seed
+
+    scene = generate_scene(SceneConfig(style="cornell", objects_min=2, objects_max=3), scene_seed(seed, index))
+    return scene.rgb, scene.depth
+
+
+def rgb_png(rgb: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError("cannot encode the RGB image as PNG")
+    return data.tobytes()
+
+
+def depth_png(depth: np.ndarray, scale: float = DEPTH_SCALE) -> bytes:
+    """16-bit PNG of ``depth`` (metres) in units of ``scale``; holes (NaN, inf, <= 0) become 0."""
+    units = np.where(np.isfinite(depth) & (depth > 0), depth / scale, 0.0)
+    if units.max() > np.iinfo(np.uint16).max:
+        raise ValueError(f"depth up to {units.max() * scale:.1f} m does not fit 16 bits at {scale} m per unit")
+    ok, data = cv2.imencode(".png", np.round(units).astype(np.uint16))
+    if not ok:
+        raise ValueError("cannot encode the depth image as PNG")
+    return data.tobytes()
+
+
+def centre_crop(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    top, left = (image.shape[0] - height) // 2, (image.shape[1] - width) // 2
+    return image[top:top + height, left:left + width]
+
+
+def write_example(out_dir: Path = EXAMPLE_DIR, width: int = 320, height: int = 240) -> list[Path]:
+    rgb, depth = synthetic_scene()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / EXAMPLE_RGB, out_dir / EXAMPLE_DEPTH]
+    paths[0].write_bytes(rgb_png(centre_crop(rgb, width, height)))
+    paths[1].write_bytes(depth_png(centre_crop(depth, width, height)))
+    return paths
+
+
+def main() -> int:
+    for path in write_example():
+        print(f"wrote {path} ({path.stat().st_size / 1024:.0f} KB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
