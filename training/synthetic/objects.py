@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 KINDS = ("box", "cylinder", "lying_cylinder", "sphere", "mug", "pen", "tool", "bowl", "l_shape", "polygon")
@@ -180,12 +179,12 @@ def sample_object(rng: np.random.Generator, kind: str | None = None, size_scale:
     s = size_scale
     if kind == "box":
         a, b = sorted([u(0.02, 0.20) * s, u(0.015, 0.09) * s], reverse=True)
-        h = u(0.006, 0.08) if rng.random() < 0.7 else u(0.006, 0.03)
+        h = _log_uniform(rng, 0.006, 0.08)
         p = dict(half_a=a / 2, half_b=b / 2, h=h, corner=u(0.0, 0.45) * b / 2, bevel=u(0.001, 0.006))
         radius = np.hypot(a, b) / 2
     elif kind == "cylinder":
         r = u(0.012, 0.045) * s
-        p = dict(r=r, h=u(0.02, 0.14), bevel=u(0.001, 0.004))
+        p = dict(r=r, h=_log_uniform(rng, 0.02, 0.13), bevel=u(0.001, 0.004))
         radius = r
     elif kind == "lying_cylinder":
         r, length = u(0.008, 0.04) * s, u(0.05, 0.22) * s
@@ -217,7 +216,7 @@ def sample_object(rng: np.random.Generator, kind: str | None = None, size_scale:
         radius = r
     elif kind == "l_shape":
         p = dict(len_a=u(0.05, 0.16) * s, len_b=u(0.04, 0.12) * s, w_a=u(0.012, 0.04) * s, w_b=u(0.012, 0.04) * s,
-                 h=u(0.008, 0.05))
+                 h=_log_uniform(rng, 0.008, 0.05))
         radius = np.hypot(p["len_a"], p["len_b"]) / 2 + 0.01
     elif kind == "polygon":
         k = int(rng.integers(3, 10))
@@ -227,17 +226,13 @@ def sample_object(rng: np.random.Generator, kind: str | None = None, size_scale:
         if rng.random() < 0.3:  # star-like outline with concave notches
             rad[::2] *= u(0.45, 0.8)
         verts = np.stack([rad * np.cos(ang), rad * np.sin(ang) * u(0.4, 1.0)], axis=1)
-        p = dict(vertices=verts, h=u(0.01, 0.07))
+        p = dict(vertices=verts, h=_log_uniform(rng, 0.008, 0.07))
         radius = float(np.hypot(verts[:, 0], verts[:, 1]).max())
     else:
         raise ValueError(f"unknown object kind {kind!r}; choose one of {', '.join(KINDS)}")
     return ObjectSpec(kind, p, float(radius))
 
 
-def max_height(sample: ShapeSample) -> float:
-    return float(sample.height.max()) if sample.height.size else 0.0
-
-
-def smooth_mask(mask: np.ndarray, sigma: float) -> np.ndarray:
-    """Float version of a mask blurred by ``sigma`` cells (its gradient gives outward normals)."""
-    return cv2.GaussianBlur(mask.astype(np.float32), (0, 0), sigma)
+def _log_uniform(rng: np.random.Generator, low: float, high: float) -> float:
+    """Heights spread evenly in ratio: as many 6-20 mm flat things as 20-70 mm tall ones."""
+    return float(np.exp(rng.uniform(np.log(low), np.log(high))))

@@ -82,15 +82,6 @@ class Grid:
         return (np.asarray(y) - self.y0) / self.res, (np.asarray(x) - self.x0) / self.res
 
 
-def plane_hits(camera: Camera, dirs: np.ndarray, normal, offset) -> np.ndarray:
-    """z-depth ``t`` where each ray meets the plane ``normal . p = offset`` (inf where it does not, or behind)."""
-    n = np.asarray(normal, float)
-    denom = dirs @ n
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (offset - camera.centre @ n) / denom
-    return np.where((t > 1e-3) & np.isfinite(t), t, np.inf)
-
-
 def raymarch(camera: Camera, dirs: np.ndarray, heights: np.ndarray, grid: Grid, top: float,
              step_cells: float = 1.0) -> np.ndarray:
     """z-depth where rays ``dirs`` (``N x 3``) first hit the height field (inf where they miss).

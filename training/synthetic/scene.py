@@ -166,12 +166,21 @@ def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
             t_obj[rows, cols] = raymarch(camera, dirs[rows, cols], heights, grid, top)
     is_obj = t_obj < t_bg
     t = np.where(is_obj, t_obj, t_bg)
-    points = camera.centre + t[..., None] * dirs
-    gi, gj = grid.cell(points[..., 0], points[..., 1])
-    gi32, gj32 = gi.astype(np.float32), gj.astype(np.float32)
-    labels = np.where(is_obj, cv2.remap(owner, gj32, gi32, cv2.INTER_NEAREST, borderValue=0), 0).astype(np.uint8)
+    # Objects and their shadows only appear inside the image box of the grid (up to the tallest
+    # object): per-pixel object work is confined to it.
+    corners = np.array([[grid.x0, grid.y0, 0], [grid.x0 + size * res, grid.y0, 0], [grid.x0, grid.y0 + size * res, 0],
+                        [grid.x0 + size * res, grid.y0 + size * res, 0]], float)
+    corners = np.concatenate([corners, corners + [0, 0, top]])
+    uv, _ = camera.project(corners)
+    c0, r0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - 2, 0, [width, height])
+    c1, r1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + 3, 0, [width, height])
+    box = (slice(r0, r1), slice(c0, c1))
+    points = (camera.centre + t[box][..., None] * dirs[box]).astype(np.float32)
+    gib, gjb = (np.asarray(v, np.float32) for v in grid.cell(points[..., 0], points[..., 1]))
+    labels = np.zeros((height, width), np.uint8)
+    if r1 > r0 and c1 > c0:
+        labels[box] = np.where(is_obj[box], cv2.remap(owner, gjb, gib, cv2.INTER_NEAREST, borderValue=0), 0)
     is_obj &= labels > 0
-    labels[~is_obj] = 0
 
     # ---------------------------------------------------------------- shading
     light = _light_direction(rng).astype(np.float32)
@@ -182,20 +191,11 @@ def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
     spec = np.zeros((height, width), np.float32)
     shade_at = np.zeros((height, width), np.float32)
     shadow = _shadow_map(heights, res, light)
-    # Objects and their shadows only matter near the grid; work inside its image bounding box.
-    corners = np.array([[grid.x0, grid.y0, 0], [grid.x0 + size * res, grid.y0, 0], [grid.x0, grid.y0 + size * res, 0],
-                        [grid.x0 + size * res, grid.y0 + size * res, 0]], float)
-    corners = np.concatenate([corners, corners + [0, 0, top]])
-    uv, _ = camera.project(corners)
-    c0, r0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - 2, 0, [width, height])
-    c1, r1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + 3, 0, [width, height])
     if r1 > r0 and c1 > c0:
-        box = (slice(r0, r1), slice(c0, c1))
-        gjb, gib = gj32[box], gi32[box]
         shade_at[box] = cv2.remap(shadow, gjb, gib, cv2.INTER_LINEAR, borderValue=0.0)
         obj = is_obj[box]
         if obj.any():
-            normals = normals_from_points(points[box].astype(np.float32))
+            normals = normals_from_points(points)
             lambert[box] = np.where(obj, np.clip(normals @ light, 0.0, 1.0), lambert[box])
             obj_colour = cv2.remap(albedo, gjb, gib, cv2.INTER_LINEAR, borderValue=0)
             colour[box] = np.where(obj[..., None], obj_colour, colour[box])
