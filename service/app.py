@@ -269,6 +269,22 @@ def _install_error_handlers(app: FastAPI) -> None:
         return error_response(500, "internal_error", f"unexpected {type(error).__name__}")
 
 
+def _document_optional_api_key(app: FastAPI) -> None:
+    """The key is needed only where CFFGN_API_KEY is set: say so in OpenAPI (an empty alternative)."""
+    generate = app.openapi
+
+    def openapi() -> dict:
+        schema = generate()  # FastAPI caches it; adding the alternative once is enough
+        for operations in schema.get("paths", {}).values():
+            for operation in operations.values():
+                security = operation.get("security")
+                if security and {} not in security:
+                    operation["security"] = [{}, *security]
+        return schema
+
+    app.openapi = openapi
+
+
 def create_app(settings: Settings | None = None, runner: GraspRunner | None = None) -> FastAPI:
     """The service; ``runner`` lets a caller share an already loaded model (tests, several apps)."""
     settings = settings or Settings.from_env()
@@ -296,6 +312,7 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     app.include_router(router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     _install_error_handlers(app)
+    _document_optional_api_key(app)
     # Added last = outermost: metrics see everything, the body limit runs before any route reads.
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, known_paths=lambda: app.openapi()["paths"])
