@@ -112,3 +112,20 @@ def test_two_process_ddp_on_cpu(scenes, tmp_path):
     (record,) = _log(out)
     assert record["val_n"] == 2  # validation shards of both ranks summed back
     load_checkpoint(out / "last.pt")
+
+
+def test_ablation_trains_and_scores_each_variant(scenes, tmp_path):
+    from training.ablation import main as ablation_main
+
+    out = tmp_path / "ablation"
+    code = ablation_main(["--config", str(ROOT / "training/configs/synthetic.toml"), "--root", str(scenes),
+                          "--out", str(out), "--epochs", "1", "--variants", "baseline,cffgn",
+                          "--set", "batch_size=4", "--set", "workers=0", "--set", "folds=5",
+                          "--set", "val_fraction=0.25"])
+    assert code == 0
+    rows = json.loads((out / "ablation.json").read_text())
+    assert [r["arch"] for r in rows] == ["baseline", "cffgn"]
+    assert all(r["n"] == 2 for r in rows)  # fold 0's test images
+    table = (out / "ablation.md").read_text()
+    assert "| baseline |" in table and "| cffgn |" in table
+    assert ablation_main(["--variants", "baseline,nonsense"]) == 2

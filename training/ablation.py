@@ -15,20 +15,11 @@ from pathlib import Path
 
 from training.config import load_config
 from training.evaluate import evaluate
+from training.model import ARCHITECTURES
 from training.train import init_runtime, train
 
-VARIANTS = (
-    "baseline",
-    "baseline+dscm",
-    "baseline+cbam",
-    "baseline+mcdm",
-    "baseline+bifpn",
-    "baseline+cbam+mcdm",
-    "baseline+cbam+bifpn",
-    "baseline+mcdm+bifpn",
-    "baseline+cbam+mcdm+bifpn",
-    "cffgn",
-)
+# Tables 3 and 4: the Baseline, each module alone and in combination, then CFFGN (the references excluded).
+VARIANTS = tuple(a for a in ARCHITECTURES if a.startswith("baseline")) + ("cffgn",)
 
 
 def run_ablation(config: Path | None, out: Path, epochs: int, split: str, folds: list[int],
