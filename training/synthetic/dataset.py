@@ -59,6 +59,8 @@ def generate_dataset(out, n: int, seed: int = 0, fmt: str = "cornell", objects_m
         raise ValueError(f"--workers must be at least 1, got {workers}")
     config = SceneConfig(style=fmt, objects_min=objects_min, objects_max=objects_max)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     job = _Job(str(out), seed, fmt, config, SHEET_SCENES if contact_sheet_path else 0)
     lines: dict[int, str] = {}
