@@ -104,6 +104,9 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
         out.mkdir(parents=True, exist_ok=True)
 
     train_set, val_set, split_info = build_split_datasets(cfg)
+    if rt.main:
+        for line in split_info:
+            print(f"data {line}", file=sys.stderr)
     sampler = DistributedSampler(train_set, rt.world, rt.rank, shuffle=True, seed=cfg.seed) if rt.distributed else None
     loader = DataLoader(
         train_set,
