@@ -88,3 +88,28 @@ synthetic: $(DEV_STAMP)
 
 train-shipped: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config training/configs/synthetic.toml $(foreach s,$(SET),--set $(s))
+
+# ----------------------------------------------------------------- benchmarks, reliability, the page's browser (issue 6)
+.PHONY: bench bench-quick reliability browser
+
+# Model only, pipeline stages and HTTP end to end; tables on the terminal, bench/results/bench-full.{json,png}.
+bench: $(DEV_STAMP)
+	$(BIN)/python -m bench
+
+bench-quick: $(DEV_STAMP)
+	$(BIN)/python -m bench --quick
+
+# The reliability suite at full length (60 s of load, more schemathesis examples); `make test` runs it short.
+reliability: $(DEV_STAMP)
+	CFFGN_RELIABILITY=long $(BIN)/python -m pytest -q tests/test_reliability.py
+
+# Chromium + chromedriver for the page test (tests/test_page.py skips, saying why, where this fails).
+browser:
+	@if [ -x /usr/bin/chromium ] && command -v chromedriver >/dev/null 2>&1; then :; \
+	elif command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	  apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 || \
+	  { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium chromium-driver >/dev/null 2>&1; } || \
+	  echo "browser: apt-get could not install chromium; the page test will skip"; \
+	else echo "browser: no apt-get or not root; chromium not installed, the page test will skip"; fi
+
+test: browser

@@ -2,6 +2,8 @@
 for the references) a freshly initialised network exported with ``python -m export --arch``."""
 from __future__ import annotations
 
+import hashlib
+import os
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -10,6 +12,10 @@ from pathlib import Path
 from bench.scene import REPO_ROOT
 
 SHIPPED_MODEL = REPO_ROOT / "models" / "cffgn-synthetic.onnx"
+# What a fresh export depends on: when none of these change, a cached export is the same network.
+EXPORT_SOURCES = ("training/model.py", "training/layers.py", "training/references.py", "export/onnx_export.py",
+                  "export/__main__.py")
+CACHE_ENV = "CFFGN_BENCH_CACHE"
 
 
 @dataclass(frozen=True)
@@ -33,6 +39,24 @@ def export_fresh(arch: str, out: Path) -> Path:
     if result.returncode != 0:
         raise RuntimeError(f"python -m export --arch {arch} failed:\n{result.stderr[-2000:]}")
     return out
+
+
+def export_key(arch: str) -> str:
+    digest = hashlib.sha256(arch.encode())
+    for name in EXPORT_SOURCES:
+        path = REPO_ROOT / name
+        digest.update(path.read_bytes() if path.is_file() else b"")
+    return digest.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """Where the bench keeps fresh exports between runs (GR-ConvNet's takes a minute): $CFFGN_BENCH_CACHE
+    or ~/.cache/cffgn-bench; a file's name holds the hash of the code that made it."""
+    return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "cffgn-bench")
+
+
+def cached_export(arch: str, cache: Path | None = None) -> Path:
+    return export_fresh(arch, (cache or cache_dir()) / f"{arch}-{export_key(arch)}.onnx")
 
 
 def cffgn_model(workdir: Path, shipped: Path = SHIPPED_MODEL) -> ModelFile:

@@ -1,0 +1,45 @@
+"""Repeated timing with a progress bar, and the summary every part of the bench reports."""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+from tqdm import tqdm
+
+
+def summarize(samples_ms) -> dict:
+    """median, p90, p99, mean, min, max (ms) and the number of samples."""
+    values = np.asarray(samples_ms, dtype=np.float64)
+    if values.size == 0:
+        raise ValueError("no samples to summarize")
+    p50, p90, p99 = np.percentile(values, [50, 90, 99])
+    return {"n": int(values.size), "median_ms": float(p50), "p90_ms": float(p90), "p99_ms": float(p99),
+            "mean_ms": float(values.mean()), "min_ms": float(values.min()), "max_ms": float(values.max())}
+
+
+def time_calls(fn: Callable[[], object], runs: int, warmup: int, label: str) -> list[float]:
+    """Milliseconds of each of ``runs`` calls of ``fn`` after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in tqdm(range(runs), desc=label, unit="run", leave=False):
+        start = time.perf_counter()
+        fn()
+        samples.append((time.perf_counter() - start) * 1000)
+    return samples
+
+
+def time_for(fn: Callable[[], object], seconds: float, min_calls: int, label: str) -> list[float]:
+    """Milliseconds of each call of ``fn``, repeated for ``seconds`` and at least ``min_calls`` times
+    (after one untimed warm-up call)."""
+    fn()
+    samples = []
+    deadline = time.perf_counter() + seconds
+    with tqdm(desc=label, unit="call", leave=False) as bar:
+        while len(samples) < min_calls or time.perf_counter() < deadline:
+            start = time.perf_counter()
+            fn()
+            samples.append((time.perf_counter() - start) * 1000)
+            bar.update()
+    return samples
