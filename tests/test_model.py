@@ -199,6 +199,12 @@ def test_onnx_export_with_dynamic_size_runs_in_onnxruntime(arch, tmp_path):
         torch.onnx.export(model, (torch.zeros(1, 4, 224, 224),), str(path), dynamo=False, opset_version=18,
                           input_names=["x"], output_names=names,
                           dynamic_axes={"x": axes, **{n: axes for n in names}})
+    if arch == "cffgn":  # Mish in its vectorisable form: onnxruntime's Softplus on feature maps is slow
+        onnx = pytest.importorskip("onnx")
+        graph = onnx.load(str(path)).graph
+        softplus_inputs = [node.input[0] for node in graph.node if node.op_type == "Softplus"]
+        assert all(name.endswith("_fusion.0.logits") or name.endswith("_fusion.1.logits")
+                   for name in softplus_inputs), softplus_inputs  # only the BiFPN fusion weights
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     for n, h, w in [(1, 224, 224), (2, 480, 640)]:
         x = torch.randn(n, 4, h, w)
