@@ -72,6 +72,15 @@ def test_weights_file_is_a_plain_state_dict(tmp_path):
     assert all(isinstance(v, torch.Tensor) for v in state.values())
 
 
+def test_wrapped_model_is_saved_without_the_wrapper_prefix(tmp_path):
+    model = _trained("ggcnn")
+    pt, _ = save_checkpoint(tmp_path / "m", torch.nn.DataParallel(model), _config("ggcnn"))
+    assert set(torch.load(pt, weights_only=True)) == set(model.state_dict())
+    loaded, _ = load_checkpoint(pt)
+    x = torch.randn(1, 4, 64, 64)
+    assert all(torch.equal(a, b) for a, b in zip(_outputs(model, x), _outputs(loaded, x)))
+
+
 def test_directory_stem_uses_the_architecture_name(tmp_path):
     pt, js = save_checkpoint(tmp_path, _trained("ggcnn"), _config("ggcnn"))
     assert (pt.name, js.name) == ("ggcnn.pt", "ggcnn.json")

@@ -73,9 +73,22 @@ def _check_state_dict(model: nn.Module, state: dict, source: str) -> None:
         raise ValueError(f"{source} does not fit the configured model: " + "; ".join(problems))
 
 
+def _unwrap(model: nn.Module) -> nn.Module:
+    """The network inside a DistributedDataParallel / DataParallel or torch.compile wrapper, whose
+    state_dict keys would otherwise carry a 'module.' / '_orig_mod.' prefix."""
+    while True:
+        if isinstance(model, (nn.parallel.DistributedDataParallel, nn.DataParallel)):
+            model = model.module
+        elif hasattr(model, "_orig_mod") and isinstance(model._orig_mod, nn.Module):
+            model = model._orig_mod
+        else:
+            return model
+
+
 def save_checkpoint(stem: str | Path, model: nn.Module, config: dict) -> tuple[Path, Path]:
     """Write <stem>.pt (state_dict) and <stem>.json (config + the .pt's sha256). A stem that is an
     existing directory means <dir>/<arch>. The config must rebuild a model that fits the weights."""
+    model = _unwrap(model)
     config = {"model": {}, "width_scale": WIDTH_SCALE, **config}
     _check_config(config)
     # Fail now, not at load time, if the config would not rebuild this model.
