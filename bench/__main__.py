@@ -77,7 +77,7 @@ def _models(args, workdir: Path) -> list[ModelFile]:
         cffgn = cffgn_model(workdir)
     models = [cffgn]
     for arch in args.references:
-        tqdm.write(f"exporting a fresh {arch} (cached after the first time) ...")
+        tqdm.write(f"exporting a fresh {arch} (cached after the first time) ...", file=sys.stderr)
         models.append(ModelFile(arch, cached_export(arch), "fresh"))
     return models
 
@@ -94,14 +94,14 @@ def run(args) -> dict:
         models = _models(args, workdir)
         report["models"] = [m.describe() for m in models]
         for line in report["models"]:
-            tqdm.write(f"model {line}")
+            tqdm.write(f"model {line}", file=sys.stderr)
 
-        tqdm.write("model only ...")
+        tqdm.write("model only ...", file=sys.stderr)
         config = ModelBenchConfig(threads=args.threads, runs=runs, warmup=settings["warmup"],
                                   batch_seconds=settings["batch_seconds"])
         report["model_only"] = run_model_bench(models, config)
 
-        tqdm.write("pipeline stages ...")
+        tqdm.write("pipeline stages ...", file=sys.stderr)
         from bench.pipeline_bench import run_pipeline_bench
 
         rgb, depth = synthetic_scene()
@@ -112,7 +112,7 @@ def run(args) -> dict:
                                                 args.runs or settings["pipeline_runs"])
         report["http"] = None
         if not args.no_http:
-            tqdm.write("HTTP end to end ...")
+            tqdm.write("HTTP end to end ...", file=sys.stderr)
             from bench.http_bench import run_http_bench
 
             report["http"] = run_http_bench(models[0].path, rgb_bytes, depth_bytes, args.server_threads,
