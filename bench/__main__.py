@@ -21,7 +21,8 @@ from bench.machine import machine_info
 from bench.model_bench import ModelBenchConfig, run_model_bench
 from bench.models import ModelFile, cached_export, cffgn_model
 from bench.report import markdown, plot, targets, write_json
-from bench.scene import REPO_ROOT, depth_png, rgb_png, synthetic_scene
+from bench.scene import depth_png, rgb_png, synthetic_scene
+from service.settings import REPO_ROOT
 
 RESULTS = REPO_ROOT / "bench" / "results"
 REFERENCES = ("ggcnn", "grconvnet")

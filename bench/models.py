@@ -9,7 +9,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.scene import REPO_ROOT
+from service.settings import REPO_ROOT
 
 SHIPPED_MODEL = REPO_ROOT / "models" / "cffgn-synthetic.onnx"
 # What a fresh export depends on: when none of these change, a cached export is the same network.

@@ -12,7 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+from service.settings import REPO_ROOT
+
 EXAMPLE_DIR = REPO_ROOT / "service" / "static" / "examples"
 EXAMPLE_RGB = "scene-rgb.png"
 EXAMPLE_DEPTH = "scene-depth.png"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import httpx
 
-from bench.scene import REPO_ROOT
+from service.settings import REPO_ROOT
 
 
 def free_port() -> int:

@@ -9,7 +9,7 @@ import sys
 import cv2
 
 from bench.report import targets
-from bench.scene import REPO_ROOT
+from service.settings import REPO_ROOT
 from tests.test_reliability_support import service_model
 
 
