@@ -2,17 +2,24 @@
 live server process on loopback, both from bench/ (one implementation for the bench and the tests)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from bench.models import ModelFile, cffgn_model
+
+MODEL_ENV = "CFFGN_RELIABILITY_MODEL"  # run these tests against another ONNX model (int8, a checkpoint's export)
 from bench.scene import depth_png, rgb_png
 
 
 def service_model(tmp_path_factory) -> ModelFile:
-    """The shipped model, or one fresh cffgn export per test session (shared by the modules)."""
+    """$CFFGN_RELIABILITY_MODEL, else the shipped model, else one fresh cffgn export per test session
+    (shared by the modules)."""
+    given = os.environ.get(MODEL_ENV)
+    if given:
+        return ModelFile("cffgn", Path(given), "given")
     return cffgn_model(tmp_path_factory.getbasetemp() / "service-model")
 
 

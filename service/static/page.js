@@ -3,6 +3,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
+const FADED = [40, 44, 56];  // background of a faded map pixel
 const EXAMPLE = { rgb: "/static/examples/scene-rgb.png", depth: "/static/examples/scene-depth.png" };
 
 // ------------------------------------------------------------------ colour maps
@@ -44,7 +45,9 @@ function decodeMap(base64) {
   return values;
 }
 
-function drawMap(canvas, values, shape, colour, low, high) {
+// ``weight`` (optional, 0..1 per pixel) fades the colour towards the background: the angle map is
+// shown only where Q says there is something to grasp.
+function drawMap(canvas, values, shape, colour, low, high, weight) {
   const [rows, cols] = shape;
   canvas.width = cols;
   canvas.height = rows;
@@ -52,7 +55,8 @@ function drawMap(canvas, values, shape, colour, low, high) {
   const image = context.createImageData(cols, rows);
   const span = high - low || 1;
   for (let i = 0; i < values.length; i++) {
-    const [r, g, b] = colour((values[i] - low) / span);
+    const w = weight ? weight[i] : 1;
+    const [r, g, b] = colour((values[i] - low) / span).map((c, k) => FADED[k] + (c - FADED[k]) * w);
     image.data.set([r, g, b, 255], 4 * i);
   }
   context.putImageData(image, 0, 0);
@@ -70,7 +74,8 @@ function showMaps(maps) {
   const q = decodeMap(maps.q), angle = decodeMap(maps.angle), width = decodeMap(maps.width);
   drawMap($("map-q"), q, maps.shape, viridis, 0, 1);
   $("range-q").textContent = "0 to 1";
-  drawMap($("map-angle"), angle, maps.shape, hue, -Math.PI / 2, Math.PI / 2);
+  const confidence = q.map((v) => Math.min(1, Math.max(0, v / 0.4)));
+  drawMap($("map-angle"), angle, maps.shape, hue, -Math.PI / 2, Math.PI / 2, confidence);
   $("range-angle").textContent = "-pi/2 to pi/2";
   const [low, high] = extent(width);
   drawMap($("map-width"), width, maps.shape, viridis, low, high);
