@@ -294,23 +294,34 @@ def test_a_corrupt_model_stops_the_start(tmp_path):
 def test_sigterm_under_load_lets_the_requests_in_flight_finish(model, tmp_path):
     env = {"CFFGN_THREADS": "1", "CFFGN_WORKERS": "2"}
     with ServerProcess(model.path, tmp_path / "server.log", env=env) as server:
-        # Heavier requests (network size 640, maps), so that several are still queued at the signal.
-        params = {"size": 640, "roi": f"0,0,{WIDTH},{HEIGHT}"}
+        # Heavy requests (the whole image at network size 1024, with maps) so that most are still being
+        # served or queued behind the 2 workers when the signal comes.
+        params = {"size": 1024, "roi": f"0,0,{WIDTH},{HEIGHT}"}
         files = {"rgb": ("rgb.png", GOOD_RGB), "depth": ("depth.png", GOOD_DEPTH)}
+        signalled = {}
+
+        async def one(client):
+            try:
+                response = await client.post(server.url + "/grasp", files=files, params=params)
+            except httpx.HTTPError as error:
+                response = error
+            return response, time.monotonic()
 
         async def burst():
             async with httpx.AsyncClient(timeout=120) as client:
-                tasks = [asyncio.create_task(client.post(server.url + "/grasp", files=files, params=params))
-                         for _ in range(8)]
-                await asyncio.sleep(0.5)  # all sent and being served (or queued) on loopback
+                tasks = [asyncio.create_task(one(client)) for _ in range(8)]
+                await asyncio.sleep(0.3)  # all sent and being served (or queued) on loopback
+                signalled["at"] = time.monotonic()
                 server.process.send_signal(signal.SIGTERM)
-                return await asyncio.gather(*tasks, return_exceptions=True)
+                return await asyncio.gather(*tasks)
 
         started = time.monotonic()
-        responses = asyncio.run(burst())
+        results = asyncio.run(burst())
         returncode = server.process.wait(timeout=60)
         elapsed = time.monotonic() - started
-        for response in responses:
+        after_signal = sum(finished > signalled["at"] for _, finished in results)
+        assert after_signal >= 1, "every request had finished before SIGTERM: nothing was in flight"
+        for response, _ in results:
             assert isinstance(response, httpx.Response), f"a request in flight failed: {response!r}"
             assert response.status_code == 200, response.text[:300]
             body = response.json()  # complete JSON: no half response
@@ -320,4 +331,4 @@ def test_sigterm_under_load_lets_the_requests_in_flight_finish(model, tmp_path):
         assert "Finished server process" in server.output(), server.output()[-2000:]
         with pytest.raises(httpx.TransportError):
             httpx.get(server.url + "/health", timeout=5)
-        print(f"8 requests in flight at SIGTERM all answered; exit after {elapsed:.1f} s")
+        print(f"{after_signal} of 8 requests still in flight at SIGTERM, all answered; exit after {elapsed:.1f} s")
