@@ -62,7 +62,7 @@ ROOT    ?= data/cornell
 SPLIT   ?= image
 EPOCHS  ?= 30
 SET     ?=
-SCENES  ?= 1200
+SCENES  ?= 4000
 SEED    ?= 1
 
 .PHONY: train evaluate ablation synthetic train-shipped
