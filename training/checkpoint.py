@@ -110,7 +110,7 @@ def save_checkpoint(stem: str | Path, model: nn.Module, config: dict) -> tuple[P
     return pt_path, json_path
 
 
-def load_config(path: str | Path) -> dict:
+def read_checkpoint_config(path: str | Path) -> dict:
     """The config of the checkpoint at `path` (stem, .pt or .json)."""
     _, json_path = checkpoint_paths(path)
     if not json_path.is_file():
@@ -128,7 +128,7 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, dict]:
     Unknown architecture, missing/unexpected keys, shape mismatches or a .pt whose sha256 differs
     from the recorded one raise ValueError."""
     pt_path, json_path = checkpoint_paths(path)
-    config = load_config(path)
+    config = read_checkpoint_config(path)
     if not pt_path.is_file():
         raise FileNotFoundError(f"checkpoint weights {pt_path} not found (beside {json_path.name})")
     recorded = config.get(WEIGHTS_SHA256_KEY)
