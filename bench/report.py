@@ -108,7 +108,7 @@ def markdown(report: dict) -> str:
     if report.get("http"):
         http = report["http"]
         parts += [f"### HTTP end to end (uvicorn on loopback, {http['threads']} onnxruntime thread(s), "
-                  f"{http['workers']} workers, {http['seconds_each']:.0f} s each; server RSS after: "
+                  f"{http['workers']} workers, {http['seconds_each']:g} s each; server RSS after: "
                   f"{http['server_rss_mib']:.0f} MiB)", http_table(http)]
     parts += ["### Targets (reported, not enforced)", targets_table(report["targets"])]
     return "\n\n".join(parts) + "\n"
