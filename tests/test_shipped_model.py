@@ -1,0 +1,69 @@
+"""The model the repository ships: its checkpoint loads, its ONNX is that checkpoint, it grasps."""
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from grasp.inputs import make_input
+from training.checkpoint import file_sha256, load_checkpoint
+from training.evaluate import main as evaluate_main
+from training.synthetic import generate_dataset
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+CHECKPOINT = MODELS / "cffgn-synthetic.pt"
+ONNX = MODELS / "cffgn-synthetic.onnx"
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    model, config = load_checkpoint(CHECKPOINT)
+    return model, config
+
+
+def test_checkpoint_is_cffgn_trained_on_synthetic_scenes_only(shipped):
+    model, config = shipped
+    assert config["arch"] == "cffgn"
+    assert 101_900 <= sum(p.numel() for p in model.parameters()) <= 106_100
+    assert config["data"] and all(d.startswith("cornell:data/synthetic") for d in config["data"])
+    assert config["width_scale"] == 150.0
+
+
+def test_onnx_is_the_checkpoint(shipped):
+    meta = {p.key: p.value for p in onnx.load(str(ONNX)).metadata_props}
+    assert meta["weights_sha256"] == file_sha256(CHECKPOINT)
+    assert meta["architecture"] == "cffgn" and meta["input_channels"] == "depth,r,g,b"
+    assert float(meta["width_scale"]) == 150.0
+
+
+def test_onnx_matches_pytorch_on_a_scene(shipped, tmp_path):
+    from training.data.cornell import CornellDataset
+
+    generate_dataset(tmp_path, 1, 77, "cornell", 1, 2, 1, None)
+    sample = CornellDataset(tmp_path)[0]
+    x = make_input(sample.rgb[128:352, 208:432], sample.depth[128:352, 208:432])[None]
+    model, _ = shipped
+    with torch.no_grad():
+        expected = [t.numpy() for t in model.eval()(torch.from_numpy(x))]
+    session = ort.InferenceSession(str(ONNX), providers=["CPUExecutionProvider"])
+    got = session.run(None, {"rgbd": x})
+    assert max(float(np.abs(a - b).max()) for a, b in zip(got, expected)) < 1e-4
+
+
+def test_it_grasps_synthetic_scenes_it_never_saw(tmp_path, capsys):
+    # Seed 901 is not the training seed (1): these scenes were never seen.
+    generate_dataset(tmp_path, 12, 901, "cornell", 1, 1, 1, None)
+    assert evaluate_main(["--weights", str(CHECKPOINT), "--dataset", "synthetic", "--root", str(tmp_path),
+                          "--all", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["n"] == 12 and result["accuracy"] >= 0.5
+
+
+def test_real_samples_are_scored(sample_data, capsys):
+    assert evaluate_main(["--weights", str(CHECKPOINT), "--dataset", "cornell",
+                          "--root", str(sample_data / "cornell"), "--all", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["n"] == 2 and result["trained_on"] == ["cornell:data/synthetic"]
