@@ -2,7 +2,7 @@
 
 ``generate_scene(SceneConfig(...), seed) -> Scene`` renders one scene in memory;
 ``generate_dataset(out, n, seed, fmt)`` writes many (also ``python -m training.synthetic``).
-See docs/synthetic.md.
+See the README, "Synthetic scenes".
 """
 from training.synthetic.dataset import generate_dataset, scene_seed
 from training.synthetic.scene import Scene, SceneConfig, generate_scene

@@ -1,7 +1,7 @@
 """Measure synthetic scenes against real samples: ``python -m training.synthetic.compare --real DIR``.
 
 Prints one table of figures for real Cornell / Jacquard samples and for freshly generated scenes
-of the same style (the numbers quoted in docs/synthetic.md come from here).
+of the same style (the numbers quoted in the README, "Synthetic scenes", come from here).
 """
 from __future__ import annotations
 
