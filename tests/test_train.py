@@ -129,3 +129,20 @@ def test_ablation_trains_and_scores_each_variant(scenes, tmp_path):
     table = (out / "ablation.md").read_text()
     assert "| baseline |" in table and "| cffgn |" in table
     assert ablation_main(["--variants", "baseline,nonsense"]) == 2
+
+
+def test_masked_loss_scores_angle_and_width_on_grasp_pixels_only():
+    from training.train import grasp_loss
+
+    target = torch.zeros(1, 4, 8, 8)
+    target[:, 0, 2:4, 2:4] = 1.0   # the grasp pixels
+    target[:, 3, 2:4, 2:4] = 0.3   # their width
+    pred = [target[:, i : i + 1].clone() for i in range(4)]
+    assert grasp_loss(pred, target, "mse", masked=True) == 0
+    off_grasp = [p.clone() for p in pred]
+    off_grasp[3][:, :, 6, 6] = 0.9  # wrong width away from the grasp: ignored when masked
+    assert grasp_loss(off_grasp, target, "mse", masked=True) == 0
+    assert grasp_loss(off_grasp, target, "mse", masked=False) > 0
+    on_grasp = [p.clone() for p in pred]
+    on_grasp[3][:, :, 2, 2] = 0.0   # wrong width on the grasp: scored either way
+    assert grasp_loss(on_grasp, target, "mse", masked=True) > grasp_loss(on_grasp, target, "mse", masked=False) > 0

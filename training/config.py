@@ -42,6 +42,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     patience: int = 20
     loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
+    mask_angle_width: bool = False  # score the angle and width maps on grasp pixels only
     augment: bool = True
     input_size: int = 224
     workers: int = 0

@@ -75,10 +75,23 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str) -> torch.Tensor:
-    """Sum over the four maps (q, cos2, sin2, width) of the per-map mean loss."""
+def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str,
+               masked: bool = False) -> torch.Tensor:
+    """Sum over the four maps (q, cos2, sin2, width) of the per-map mean loss.
+
+    `masked`: the angle and width maps are scored only on the grasp pixels (target Q > 0), so the
+    zeros around the grasps do not pull the width head down; Q is always scored everywhere.
+    """
     fn = F.smooth_l1_loss if kind == "smooth_l1" else F.mse_loss
-    return sum(fn(p.float(), target[:, i : i + 1]) for i, p in enumerate(pred))
+    mask = target[:, 0:1] > 0
+    total = fn(pred[0].float(), target[:, 0:1])
+    for i, p in enumerate(pred[1:], start=1):
+        p, t = p.float(), target[:, i : i + 1]
+        if masked:
+            total = total + (fn(p[mask], t[mask]) if mask.any() else p.sum() * 0)
+        else:
+            total = total + fn(p, t)
+    return total
 
 
 def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
@@ -157,7 +170,7 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
                 break
             x, y = x.to(rt.device, non_blocking=True), y.to(rt.device, non_blocking=True)
             with torch.autocast(rt.device.type, dtype=amp_dtype, enabled=use_amp):
-                loss = grasp_loss(net(x), y, cfg.loss)
+                loss = grasp_loss(net(x), y, cfg.loss, cfg.mask_angle_width)
             optimiser.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.unscale_(optimiser)
