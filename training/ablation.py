@@ -33,8 +33,7 @@ def run_ablation(config: Path | None, out: Path, epochs: int, split: str, folds:
             print(f"== {arch} fold {fold}", file=sys.stderr, flush=True)
             train(cfg, rt)
         source = cfg.data[0]
-        result = evaluate(out / arch, "cornell" if source.kind == "cornell" else source.kind,
-                          Path(source.root), split, source.options, figure_samples=0)
+        result = evaluate(out / arch, source.kind, Path(source.root), split, source.options, figure_samples=0)
         result.pop("_samples")
         rows.append(result)
     return rows

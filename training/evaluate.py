@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from grasp.inputs import make_input
 from grasp.maps import smooth
 from training.checkpoint import load_checkpoint
 from training.predict import evaluate_items, to_maps
@@ -108,11 +109,11 @@ def _figure_samples(model, data, items, count: int) -> list[dict]:
     chosen = (right[: count - min(len(wrong), count // 2)] + wrong)[:count]
     out = []
     for r in chosen:
-        x, _, i = data[r["index"]]
-        maps = to_maps(model(torch.as_tensor(x)[None]))[0]
-        q, angle, length = smooth(maps)
-        out.append({"rgb": data.view(i).rgb, "q": q, "angle": angle, "length": length,
-                    "pred": r["grasp"], "truth": data.ground_truth(i), "correct": r["correct"]})
+        view = data.view(r["index"])
+        x = torch.from_numpy(make_input(view.rgb, view.depth))[None]
+        q, angle, length = smooth(to_maps(model(x))[0])
+        out.append({"rgb": view.rgb, "q": q, "angle": angle, "length": length,
+                    "pred": r["grasp"], "truth": view.grasps, "correct": r["correct"]})
     return out
 
 

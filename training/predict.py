@@ -8,6 +8,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from grasp.inputs import make_input
 from grasp.maps import GraspMaps, decode
 from grasp.metric import grasp_success
 from grasp.rectangle import Grasp
@@ -30,17 +31,19 @@ def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_
                    indices: list[int] | None = None) -> list[dict]:
     """Per image: its index, the top-1 grasp (or None) and whether it is correct under the metric.
 
-    `dataset[i]` gives (x, targets, i) and `dataset.ground_truth(i)` the rectangles in x's pixels.
+    `dataset.view(i)` gives the image and its ground truth in the network's pixels; each image is
+    read once, and the input is built by grasp.inputs.make_input as everywhere else.
     """
     model.eval()
     indices = list(range(len(dataset))) if indices is None else indices
     results = []
     for start in range(0, len(indices), batch_size):
         chunk = indices[start : start + batch_size]
-        x = torch.stack([torch.as_tensor(dataset[i][0]) for i in chunk]).to(device)
-        for i, grasps in zip(chunk, predict_grasps(model, x)):
+        views = [dataset.view(i) for i in chunk]
+        x = torch.stack([torch.from_numpy(make_input(v.rgb, v.depth)) for v in views]).to(device)
+        for i, view, grasps in zip(chunk, views, predict_grasps(model, x)):
             best = grasps[0] if grasps else None
-            ok = best is not None and grasp_success(best, dataset.ground_truth(i))
+            ok = best is not None and grasp_success(best, view.grasps)
             results.append({"index": i, "grasp": best, "correct": bool(ok)})
     return results
 

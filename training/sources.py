@@ -37,7 +37,7 @@ def fold_indices(source, split: str, folds: int, fold: int, seed: int) -> list[i
 
 
 class GraspConcat(ConcatDataset):
-    """Several GraspTorchDatasets as one, keeping ground_truth/view/set_epoch per item."""
+    """Several GraspTorchDatasets as one, keeping view/set_epoch per item."""
 
     def _locate(self, index: int) -> tuple[GraspTorchDataset, int]:
         offset = 0
@@ -51,10 +51,6 @@ class GraspConcat(ConcatDataset):
         part, local = self._locate(index)
         x, target, _ = part[local]
         return x, target, index
-
-    def ground_truth(self, index: int):
-        part, local = self._locate(index)
-        return part.ground_truth(local)
 
     def view(self, index: int):
         part, local = self._locate(index)
