@@ -6,6 +6,7 @@ import sys
 import uvicorn
 
 from service.app import create_app
+from service.runner import GraspRunner
 from service.settings import Settings
 
 
@@ -19,8 +20,15 @@ def main() -> int:
         print(f"error: model file not found: {settings.model_path} (set CFFGN_MODEL to an exported .onnx file)",
               file=sys.stderr)
         return 2
+    # Loaded before uvicorn starts, so a broken model is one line and exit 2, not uvicorn's
+    # lifespan traceback; the lifespan still warms it up.
+    try:
+        runner = GraspRunner(settings.model_path, settings.threads)
+    except Exception as error:  # onnxruntime raises its own types for unreadable models
+        print(f"error: cannot load the model {settings.model_path}: {error}".rstrip(), file=sys.stderr)
+        return 2
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    uvicorn.run(create_app(settings, runner), host=settings.host, port=settings.port, log_level="info")
     return 0
 
 

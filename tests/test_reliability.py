@@ -273,7 +273,7 @@ def _start_fails(model_path: Path, log: Path) -> str:
     except subprocess.TimeoutExpired:
         server.stop()
         pytest.fail(f"the server started with {model_path}:\n{server.output()[-2000:]}")
-    assert returncode != 0
+    assert returncode == 2, server.output()[-2000:]
     return server.output()
 
 
@@ -284,11 +284,12 @@ def test_a_missing_model_stops_the_start_with_a_clear_message(tmp_path):
     assert "Traceback" not in output
 
 
-def test_a_corrupt_model_stops_the_start(tmp_path):
+def test_a_corrupt_model_stops_the_start_with_a_clear_message(tmp_path):
     corrupt = tmp_path / "corrupt.onnx"
     corrupt.write_bytes(_random_bytes(20_000))
     output = _start_fails(corrupt, tmp_path / "server.log")
-    assert "Failed to load model" in output and "Application startup failed" in output, output[-2000:]
+    assert f"error: cannot load the model {corrupt}:" in output and "Failed to load model" in output, output[-2000:]
+    assert "Traceback" not in output
 
 
 def test_sigterm_under_load_lets_the_requests_in_flight_finish(model, tmp_path):
