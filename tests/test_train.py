@@ -1,7 +1,6 @@
 """Training, evaluation and ablation on tiny synthetic data in Cornell's file format."""
 import json
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -95,17 +94,13 @@ def test_evaluation_per_fold_and_report(scenes, tmp_path, capsys):
                           "--split", "object"]) == 2
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow
 def test_two_process_ddp_on_cpu(scenes, tmp_path):
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
-           "--master_port", str(_free_port()), "-m", "training.train", *_overrides(scenes, out, "epochs=1")]
+    # --standalone: the rendezvous binds port 0 itself (picking a free port first and binding it
+    # later raced with other tests).
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "training.train", *_overrides(scenes, out, "epochs=1")]
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]

@@ -371,7 +371,10 @@ def _grasps(rng, config: SceneConfig, camera: Camera, grid: Grid, heights, parts
     extra_m = rng.uniform(*spec.extra_m)
     grasps, owners = [], []
     for label, parts in enumerate(parts_of, start=1):
-        n_total = int(rng.integers(3, 10) if config.style == "cornell" else rng.integers(8, 30))
+        # Dense labels, as many as fit apart (Cornell's real ones span the object): with only a
+        # few, unlabelled good grasps teach the Q head that they are bad (measured: most top-1
+        # misses on sparse scenes were sound grasps between or beside the labels).
+        n_total = int(rng.integers(10, 25) if config.style == "cornell" else rng.integers(12, 36))
         per_part = max(1, math.ceil(n_total / len(parts)))
         for rows, cols, part in parts:
             jaw_px = rng.uniform(*spec.jaw_px) * scale
@@ -384,7 +387,7 @@ def _grasps(rng, config: SceneConfig, camera: Camera, grid: Grid, heights, parts
             if max_chord <= 0.003:
                 continue
             found = antipodal_grasps(rng, part, heights[rows, cols], grid.res, spec, 0.5 * jaw_px * px_m, max_chord, per_part,
-                                     n_samples=160 if config.style == "cornell" else 400)
+                                     n_samples=400)
             for g in found:
                 if g.top < _MIN_GRASP_HEIGHT:
                     continue  # a blade lying flat: no room for the jaws under it
