@@ -126,18 +126,30 @@ def test_ablation_trains_and_scores_each_variant(scenes, tmp_path):
     assert ablation_main(["--variants", "baseline,nonsense"]) == 2
 
 
-def test_masked_loss_scores_angle_and_width_on_grasp_pixels_only():
+def test_off_grasp_weight_moves_the_angle_and_width_loss_between_all_pixels_and_grasp_pixels():
+    import torch.nn.functional as F
     from training.train import grasp_loss
 
     target = torch.zeros(1, 4, 8, 8)
-    target[:, 0, 2:4, 2:4] = 1.0   # the grasp pixels
+    target[:, 0, 2:4, 2:4] = 1.0   # the grasp pixels (4 of 64)
     target[:, 3, 2:4, 2:4] = 0.3   # their width
     pred = [target[:, i : i + 1].clone() for i in range(4)]
-    assert grasp_loss(pred, target, "mse", masked=True) == 0
+    assert grasp_loss(pred, target, "mse", off_grasp_weight=0.0) == 0
     off_grasp = [p.clone() for p in pred]
-    off_grasp[3][:, :, 6, 6] = 0.9  # wrong width away from the grasp: ignored when masked
-    assert grasp_loss(off_grasp, target, "mse", masked=True) == 0
-    assert grasp_loss(off_grasp, target, "mse", masked=False) > 0
+    off_grasp[3][:, :, 6, 6] = 0.9  # wrong width away from the grasp: ignored at weight 0
+    assert grasp_loss(off_grasp, target, "mse", off_grasp_weight=0.0) == 0
+    # weight 1 is the plain mean over all pixels; 0.5 weighs the one wrong pixel half as much
+    assert torch.isclose(grasp_loss(off_grasp, target, "mse"), F.mse_loss(off_grasp[3], target[:, 3:4]))
+    assert torch.isclose(grasp_loss(off_grasp, target, "mse", off_grasp_weight=0.5), torch.tensor(0.5 * 0.81 / 34))
     on_grasp = [p.clone() for p in pred]
-    on_grasp[3][:, :, 2, 2] = 0.0   # wrong width on the grasp: scored either way
-    assert grasp_loss(on_grasp, target, "mse", masked=True) > grasp_loss(on_grasp, target, "mse", masked=False) > 0
+    on_grasp[3][:, :, 2, 2] = 0.0   # wrong width on the grasp: scored at any weight, most at 0
+    losses = [grasp_loss(on_grasp, target, "mse", off_grasp_weight=w) for w in (0.0, 0.1, 1.0)]
+    assert losses[0] > losses[1] > losses[2] > 0
+    assert torch.isclose(losses[0], torch.tensor(0.09 / 4))
+
+
+def test_off_grasp_weight_outside_0_1_is_refused():
+    from training.config import config_from_dict, validate
+
+    with pytest.raises(ValueError, match="off_grasp_weight must be a number in \\[0, 1\\]"):
+        validate(config_from_dict({"off_grasp_weight": 2, "data": [{"kind": "cornell", "root": "x"}]}))

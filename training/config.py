@@ -42,7 +42,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     patience: int = 20
     loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
-    mask_angle_width: bool = False  # score the angle and width maps on grasp pixels only
+    off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
     augment: bool = True
     input_size: int = 224
     workers: int = 0
@@ -97,6 +97,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"fold must be in [0, {cfg.folds}), got {cfg.fold}")
     if not 0 < cfg.val_fraction < 1:
         raise ValueError(f"val_fraction must be in (0, 1), got {cfg.val_fraction}")
+    if not isinstance(cfg.off_grasp_weight, (int, float)) or not 0 <= cfg.off_grasp_weight <= 1:
+        raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
     if cfg.input_size % 32:
         raise ValueError(f"input_size must be a multiple of 32, got {cfg.input_size}")
     for name in ("epochs", "batch_size", "patience"):

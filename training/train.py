@@ -75,21 +75,21 @@ def seed_everything(seed: int) -> None:
 
 
 def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str,
-               masked: bool = False) -> torch.Tensor:
+               off_grasp_weight: float = 1.0) -> torch.Tensor:
     """Sum over the four maps (q, cos2, sin2, width) of the per-map mean loss.
 
-    `masked`: the angle and width maps are scored only on the grasp pixels (target Q > 0), so the
-    zeros around the grasps do not pull the width head down; Q is always scored everywhere.
+    Q is averaged over every pixel. The angle and width maps are a weighted mean: weight 1 on the
+    grasp pixels (target Q > 0), `off_grasp_weight` elsewhere. 1 is the plain mean over all pixels
+    (GG-CNN, GR-ConvNet); 0 scores them on grasp pixels only; in between, the zeros around the
+    grasps (a few percent of the pixels are grasps) no longer outweigh the openings on them.
     """
     fn = F.smooth_l1_loss if kind == "smooth_l1" else F.mse_loss
-    mask = target[:, 0:1] > 0
+    weight = torch.where(target[:, 0:1] > 0, 1.0, float(off_grasp_weight))
+    total_weight = weight.sum()
     total = fn(pred[0].float(), target[:, 0:1])
     for i, p in enumerate(pred[1:], start=1):
-        p, t = p.float(), target[:, i : i + 1]
-        if masked:
-            total = total + (fn(p[mask], t[mask]) if mask.any() else p.sum() * 0)
-        else:
-            total = total + fn(p, t)
+        per_pixel = fn(p.float(), target[:, i : i + 1], reduction="none")
+        total = total + ((per_pixel * weight).sum() / total_weight if total_weight > 0 else per_pixel.sum() * 0)
     return total
 
 
@@ -169,7 +169,7 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
                 break
             x, y = x.to(rt.device, non_blocking=True), y.to(rt.device, non_blocking=True)
             with torch.autocast(rt.device.type, dtype=amp_dtype, enabled=use_amp):
-                loss = grasp_loss(net(x), y, cfg.loss, cfg.mask_angle_width)
+                loss = grasp_loss(net(x), y, cfg.loss, cfg.off_grasp_weight)
             optimiser.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.unscale_(optimiser)
