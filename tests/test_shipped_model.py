@@ -54,13 +54,13 @@ def test_onnx_matches_pytorch_on_a_scene(shipped, tmp_path):
 
 
 def test_it_grasps_synthetic_scenes_it_never_saw(tmp_path, capsys):
-    # Seed 901 is not the training seed (1): these scenes were never seen. Measured: 5 of these 12
-    # (57.5 % of 40 such scenes); an untrained cffgn scores 0 of 40.
+    # Seed 901 is not the training seed (1): these scenes were never seen. Measured: 9 of these 12
+    # (80 % of 40 such scenes); an untrained cffgn scores 0 of 12 and 0 of 40.
     generate_dataset(tmp_path, 12, 901, "cornell", 1, 1, 1, None)
     assert evaluate_main(["--weights", str(CHECKPOINT), "--dataset", "synthetic", "--root", str(tmp_path),
                           "--all", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert result["n"] == 12 and result["accuracy"] >= 0.25
+    assert result["n"] == 12 and result["accuracy"] >= 0.5
 
 
 def test_real_samples_are_scored(sample_data, capsys):
