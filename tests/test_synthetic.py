@@ -117,7 +117,10 @@ def test_grasp_sizes_are_like_cornells(cornell_scenes):
     grasps = [g for s in cornell_scenes for g in s.grasps]
     assert all(18 <= g.width <= 32 for g in grasps)        # Cornell's jaws: 21-37 px measured
     assert all(5 <= g.length <= 150 for g in grasps)       # within the gripper's 150 px
-    assert sum(len(s.grasps) for s in cornell_scenes) >= 3 * len(cornell_scenes)
+    # Dense labels (10-24 tries per object, as many as fit apart): measured 103 on 10 objects here;
+    # the first, sparse generator gave about 4 per object.
+    labelled_objects = sum(len(set(s.grasp_labels)) for s in cornell_scenes)
+    assert len(grasps) >= 8 * labelled_objects
 
 
 def test_object_variety():
