@@ -85,11 +85,12 @@ def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str,
     """
     fn = F.smooth_l1_loss if kind == "smooth_l1" else F.mse_loss
     weight = torch.where(target[:, 0:1] > 0, 1.0, float(off_grasp_weight))
-    total_weight = weight.sum()
+    # Clamped, not branched on: with no weight at all (no grasp pixels, weight 0) the term is 0.
+    total_weight = weight.sum().clamp_min(1e-12)
     total = fn(pred[0].float(), target[:, 0:1])
     for i, p in enumerate(pred[1:], start=1):
         per_pixel = fn(p.float(), target[:, i : i + 1], reduction="none")
-        total = total + ((per_pixel * weight).sum() / total_weight if total_weight > 0 else per_pixel.sum() * 0)
+        total = total + (per_pixel * weight).sum() / total_weight
     return total
 
 
