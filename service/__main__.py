@@ -16,14 +16,13 @@ def main() -> int:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    if not settings.model_path.is_file():
-        print(f"error: model file not found: {settings.model_path} (set CFFGN_MODEL to an exported .onnx file)",
-              file=sys.stderr)
-        return 2
-    # Loaded before uvicorn starts, so a broken model is one line and exit 2, not uvicorn's
-    # lifespan traceback; the lifespan still warms it up.
+    # Loaded before uvicorn starts, so a missing or broken model is one line and exit 2, not
+    # uvicorn's lifespan traceback; the lifespan still warms it up.
     try:
         runner = GraspRunner(settings.model_path, settings.threads)
+    except FileNotFoundError as error:  # its message names the path and CFFGN_MODEL
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     except Exception as error:  # onnxruntime raises its own types for unreadable models
         print(f"error: cannot load the model {settings.model_path}: {error}".rstrip(), file=sys.stderr)
         return 2
