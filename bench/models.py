@@ -9,9 +9,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from service.settings import REPO_ROOT
+from service.settings import DEFAULT_MODEL, REPO_ROOT
 
-SHIPPED_MODEL = REPO_ROOT / "models" / "cffgn-synthetic.onnx"
+SHIPPED_MODEL = DEFAULT_MODEL
 # What a fresh export depends on: when none of these change, a cached export is the same network.
 EXPORT_SOURCES = ("training/model.py", "training/layers.py", "training/references.py", "export/onnx_export.py",
                   "export/__main__.py")

@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 
 from bench.models import ModelFile, cffgn_model
+from bench.scene import depth_png, rgb_png
 
 MODEL_ENV = "CFFGN_RELIABILITY_MODEL"  # run these tests against another ONNX model (int8, a checkpoint's export)
-from bench.scene import depth_png, rgb_png
 
 
 def service_model(tmp_path_factory) -> ModelFile:

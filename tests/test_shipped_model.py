@@ -1,6 +1,5 @@
 """The model the repository ships: its checkpoint loads, its ONNX is that checkpoint, it grasps."""
 import json
-from pathlib import Path
 
 import numpy as np
 import onnx
@@ -9,13 +8,13 @@ import pytest
 import torch
 
 from grasp.inputs import make_input
+from service.settings import DEFAULT_MODEL
 from training.checkpoint import file_sha256, load_checkpoint
 from training.evaluate import main as evaluate_main
 from training.synthetic import generate_dataset
 
-MODELS = Path(__file__).resolve().parents[1] / "models"
-CHECKPOINT = MODELS / "cffgn-synthetic.pt"
-ONNX = MODELS / "cffgn-synthetic.onnx"
+ONNX = DEFAULT_MODEL
+CHECKPOINT = DEFAULT_MODEL.with_suffix(".pt")
 
 
 @pytest.fixture(scope="module")
