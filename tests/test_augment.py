@@ -6,7 +6,7 @@ import pytest
 
 from grasp.metric import angle_difference
 from grasp.rectangle import Grasp
-from training.data.augment import AugmentConfig, compose, random_affine, warp_sample
+from training.data.augment import AugmentConfig, compose, random_affine, random_depth_tilt, warp_sample
 
 
 def _object_scene(h=240, w=320):
@@ -85,3 +85,45 @@ def test_compose_order_and_config_validation():
         AugmentConfig(crop_fraction=0)
     with pytest.raises(ValueError, match="flip_probability"):
         AugmentConfig(flip_probability=2)
+
+
+def test_depth_tilt_adds_a_plane_within_the_bound_and_keeps_holes():
+    depth = np.full((64, 96), 0.8, np.float32)
+    depth[10:14, 20:30] = 0.0
+    depth[40, 50] = np.nan
+    for seed in range(20):
+        out = random_depth_tilt(np.random.default_rng(seed), depth, 0.3)
+        assert (out[10:14, 20:30] == 0).all() and np.isnan(out[40, 50])
+        change = out - depth
+        valid = np.isfinite(change) & (depth > 0)
+        assert np.abs(change[valid]).max() <= 0.3 + 1e-6
+        # A plane: constant steps along rows and columns.
+        rows = np.diff(change[20:30, :], axis=1)
+        assert np.allclose(rows, rows[0, 0], atol=1e-5)
+        cols = np.diff(change[:, 60:70], axis=0)
+        assert np.allclose(cols[15:35], cols[16, 0], atol=1e-5)
+    assert random_depth_tilt(np.random.default_rng(0), depth, 0.0) is depth
+
+
+def test_depth_tilt_is_only_a_training_augmentation():
+    from training.data.torch_dataset import GraspTorchDataset
+
+    rgb, depth, _, grasps = _object_scene()
+
+    class One:
+        names, object_ids = ["a"], [None]
+
+        def __len__(self):
+            return 1
+
+        def __getitem__(self, i):
+            from training.data.base import Sample
+            return Sample(rgb, depth, grasps, "a", None)
+
+    tilted = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(depth_tilt_m=0.4), seed=3)
+    plain = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(), seed=3)
+    a, b = tilted.view(0).depth, plain.view(0).depth
+    assert a.shape == b.shape and not np.allclose(a, b)  # same geometry, tilted depth
+    assert np.array_equal(tilted.view(0, augmented=False).depth, plain.view(0, augmented=False).depth)
+    with pytest.raises(ValueError, match="depth_tilt_m"):
+        AugmentConfig(depth_tilt_m=-0.1)

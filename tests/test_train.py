@@ -153,3 +153,24 @@ def test_off_grasp_weight_outside_0_1_is_refused():
 
     with pytest.raises(ValueError, match="off_grasp_weight must be a number in \\[0, 1\\]"):
         validate(config_from_dict({"off_grasp_weight": 2, "data": [{"kind": "cornell", "root": "x"}]}))
+
+
+def test_init_weights_starts_from_a_checkpoint_and_refuses_another_architecture(scenes, tmp_path, capsys):
+    first = tmp_path / "first"
+    assert train_main(_overrides(scenes, first, "epochs=1")) == 0
+    # lr=0: the fine-tuned weights stay those it started from, so they must be the checkpoint's.
+    tuned = tmp_path / "tuned"
+    assert train_main(_overrides(scenes, tuned, "epochs=1", "lr=0", "weight_decay=0",
+                                 f"init_weights={first / 'best.pt'}")) == 0
+    start = torch.load(first / "best.pt", weights_only=True)
+    after = torch.load(tuned / "last.pt", weights_only=True)
+    assert all(torch.equal(start[k], after[k]) for k in start if "running" not in k and "num_batches" not in k)
+    fresh = tmp_path / "fresh"
+    assert train_main(_overrides(scenes, fresh, "epochs=1", "lr=0", "weight_decay=0")) == 0
+    other = torch.load(fresh / "last.pt", weights_only=True)
+    assert not all(torch.equal(start[k], other[k]) for k in start)
+    assert train_main(_overrides(scenes, tmp_path / "x", "epochs=1", "arch=ggcnn",
+                                 f"init_weights={first / 'best.pt'}")) == 2
+    assert "init_weights" in capsys.readouterr().err
+    assert train_main(_overrides(scenes, tmp_path / "y", f"init_weights={tmp_path / 'none.pt'}")) == 2
+    assert "checkpoint not found" in capsys.readouterr().err

@@ -44,6 +44,8 @@ class TrainConfig:
     loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
     off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
     augment: bool = True
+    depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
+    init_weights: str = ""     # start from this checkpoint's weights (fine-tuning); same architecture
     input_size: int = 224
     workers: int = 0
     amp: bool = True  # mixed precision, CUDA only
@@ -99,6 +101,10 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"val_fraction must be in (0, 1), got {cfg.val_fraction}")
     if not isinstance(cfg.off_grasp_weight, (int, float)) or not 0 <= cfg.off_grasp_weight <= 1:
         raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
+    if not isinstance(cfg.depth_tilt_m, (int, float)) or not 0 <= cfg.depth_tilt_m <= 1:
+        raise ValueError(f"depth_tilt_m must be a number of metres in [0, 1], got {cfg.depth_tilt_m!r}")
+    if cfg.init_weights and not Path(cfg.init_weights).is_file():
+        raise ValueError(f"init_weights: checkpoint not found: {cfg.init_weights}")
     if cfg.input_size % 32:
         raise ValueError(f"input_size must be a multiple of 32, got {cfg.input_size}")
     for name in ("epochs", "batch_size", "patience"):

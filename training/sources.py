@@ -14,6 +14,7 @@ import numpy as np
 from torch.utils.data import ConcatDataset
 
 from training.config import TrainConfig
+from training.data.augment import AugmentConfig
 from training.data.cornell import CornellDataset
 from training.data.jacquard import JacquardDataset
 from training.data.splits import make_split
@@ -61,13 +62,14 @@ class GraspConcat(ConcatDataset):
             part.set_epoch(epoch)
 
 
-def _torch_view(source, kind: str, indices: Sequence[int], size: int, augment: bool, seed: int):
+def _torch_view(source, kind: str, indices: Sequence[int], size: int, augment: bool | AugmentConfig, seed: int):
     return GraspTorchDataset(source, list(indices), crop=CROP[kind], size=size, augment=augment, seed=seed)
 
 
 def build_split_datasets(cfg: TrainConfig) -> tuple[GraspConcat, GraspConcat, list[str]]:
     """Training and validation sets over every source, and a line per source describing its split."""
     train_parts, val_parts, info = [], [], []
+    augment = AugmentConfig(depth_tilt_m=cfg.depth_tilt_m) if cfg.augment else False
     for k, src in enumerate(cfg.data):
         source = open_source(src.kind, src.root, src.options)
         if cfg.split == "none":
@@ -80,7 +82,7 @@ def build_split_datasets(cfg: TrainConfig) -> tuple[GraspConcat, GraspConcat, li
             split = make_split(source, cfg.split, cfg.fold, cfg.folds, cfg.seed, cfg.val_fraction)
             train, val = split.train, split.val
             info.append(f"{src.kind}:{src.root}: {split.describe()}")
-        train_parts.append(_torch_view(source, src.kind, train, cfg.input_size, cfg.augment, cfg.seed + k))
+        train_parts.append(_torch_view(source, src.kind, train, cfg.input_size, augment, cfg.seed + k))
         if len(val):
             val_parts.append(_torch_view(source, src.kind, val, cfg.input_size, False, cfg.seed + k))
     if not sum(len(p) for p in train_parts):

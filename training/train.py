@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from grasp.constants import CHANNELS, WIDTH_SCALE
 from grasp.inputs import NORMALISATION
-from training.checkpoint import save_checkpoint
+from training.checkpoint import load_checkpoint, save_checkpoint
 from training.config import TrainConfig, load_config
 from training.sources import build_split_datasets
 from training.model import build_model
@@ -109,6 +109,19 @@ def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
     }
 
 
+def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
+    """A fresh model, or the weights of ``cfg.init_weights`` (fine-tuning) when its architecture matches."""
+    model = build_model(cfg.arch, **cfg.model)
+    if not cfg.init_weights:
+        return model
+    start, config = load_checkpoint(cfg.init_weights)
+    if config["arch"] != cfg.arch or config.get("model", {}) != cfg.model:
+        raise ValueError(f"init_weights {cfg.init_weights} is a {config['arch']} {config.get('model', {})}, "
+                         f"not the configured {cfg.arch} {cfg.model}")
+    model.load_state_dict(start.state_dict())
+    return model
+
+
 def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
     rt = rt or init_runtime()
     seed_everything(cfg.seed)
@@ -132,7 +145,7 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
         persistent_workers=cfg.workers > 0,
     )
 
-    model = build_model(cfg.arch, **cfg.model).to(rt.device)
+    model = _initial_model(cfg).to(rt.device)
     optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=cfg.epochs)
     state = {"epoch": 0, "best_accuracy": -1.0, "best_epoch": -1, "stale": 0}
