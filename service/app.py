@@ -167,11 +167,12 @@ async def _grasp_inputs(request: Request, options: GraspOptions) -> tuple[bytes,
         raise bad_request("client_disconnected", "the request body ended early") from None
 
 
-def _overlay_png(runner: GraspRunner, rgb: bytes, depth: bytes, options: GraspOptions, max_pixels: int) -> bytes:
+def _overlay_png(runner: GraspRunner, rgb: bytes, depth: bytes, options: GraspOptions, settings: Settings) -> bytes:
     """The colour image with the grasps of one /grasp request drawn on it, as PNG bytes."""
-    result = handle_grasp(runner, rgb, depth, options.model_copy(update={"maps": "none"}), max_pixels)
+    result = handle_grasp(runner, rgb, depth, options.model_copy(update={"maps": "none"}), settings.max_pixels,
+                          settings.gripper)
     grasps = [Grasp(g.x, g.y, g.angle, g.length, g.width, g.quality) for g in result.grasps]
-    drawn = draw_grasps(decode_rgb(rgb, max_pixels), grasps)
+    drawn = draw_grasps(decode_rgb(rgb, settings.max_pixels), grasps)
     ok, data = cv2.imencode(".png", cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
     if not ok:
         raise RuntimeError("cv2 could not encode the overlay")
@@ -225,7 +226,7 @@ async def grasp(request: Request, options: Annotated[GraspOptions, Query()],
     """Send `rgb` and `depth` as multipart files (parameters in the query string), or as base64
     fields of a JSON body (parameters as fields). Pixel values come back in the image as sent."""
     rgb, depth, options = await _grasp_inputs(request, options)
-    work = partial(handle_grasp, runner, rgb, depth, options, settings.max_pixels)
+    work = partial(handle_grasp, runner, rgb, depth, options, settings.max_pixels, settings.gripper)
     response = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
     request.app.state.metrics.observe_stages(response.timing_ms.model_dump())
     return response
@@ -242,7 +243,7 @@ async def grasp_overlay(request: Request, options: Annotated[GraspOptions, Query
     """The same inputs as POST /grasp; the answer is the colour image with the top `top_k` grasps
     drawn (opening sides green, jaws red, the best one's centre yellow)."""
     rgb, depth, options = await _grasp_inputs(request, options)
-    work = partial(_overlay_png, runner, rgb, depth, options, settings.max_pixels)
+    work = partial(_overlay_png, runner, rgb, depth, options, settings)
     png = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
     return Response(png, media_type="image/png")
 

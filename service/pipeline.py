@@ -1,4 +1,8 @@
-"""One POST /grasp from uploaded bytes to the response: decode, validate, predict, poses, maps.
+"""One POST /grasp from uploaded bytes to the response: decode, validate, predict, check, poses, maps.
+
+With ``checks`` (the default) the runner decodes ``CHECK_CANDIDATES`` grasps (at least top_k),
+``grasp.checks.rank_grasps`` puts those that pass the depth and gripper checks first, and the
+first top_k are returned with their check results.
 
 Synchronous and free of shared mutable state, so the app runs it in a worker thread and many
 requests can be in flight at once.
@@ -7,15 +11,20 @@ from __future__ import annotations
 
 import base64
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
+from grasp.checks import CheckedGrasp, GraspChecks, Gripper, rank_grasps
+from grasp.rectangle import Grasp
 from service.errors import unprocessable
 from service.images import decode_depth, decode_rgb
-from service.runner import GraspRunner, Prediction, Roi
-from service.schemas import (BasePose, CameraPose, GraspOptions, GraspResponse, GraspResult, MapsResult,
-                             ModelSummary, Timing)
+from service.runner import GraspRunner, Prediction, Roi, auto_size
+from service.schemas import (MAX_SIZE, BasePose, CameraPose, GraspCheckResults, GraspOptions, GraspResponse,
+                             GraspResult, MapsResult, ModelSummary, Timing)
+
+CHECK_CANDIDATES = 10  # grasps the checks choose from (top_k where that is more)
 
 
 def encode_map(values: np.ndarray) -> str:
@@ -33,13 +42,16 @@ def maps_result(prediction: Prediction) -> MapsResult:
     )
 
 
+def intrinsics_of(options: GraspOptions) -> Intrinsics | None:
+    return Intrinsics(options.fx, options.fy, options.cx, options.cy) if options.has_intrinsics else None
+
+
 def _poses(grasp, depth: np.ndarray, options: GraspOptions) -> tuple[CameraPose | None, BasePose | None]:
     """The grasp in the camera frame (with intrinsics) and the base frame (with camera_to_base);
     None where there is no valid depth near the grasp's centre."""
     if not options.has_intrinsics:
         return None, None
-    intrinsics = Intrinsics(options.fx, options.fy, options.cx, options.cy)
-    pose = grasp_in_camera(grasp, depth, intrinsics)
+    pose = grasp_in_camera(grasp, depth, intrinsics_of(options))
     if pose is None:
         return None, None
     camera = CameraPose(position=list(pose.position), yaw=pose.yaw, quaternion=list(pose.quaternion),
@@ -51,8 +63,61 @@ def _poses(grasp, depth: np.ndarray, options: GraspOptions) -> tuple[CameraPose 
     return camera, BasePose(position=list(position), quaternion=list(quaternion))
 
 
+@dataclass
+class CheckedPrediction:
+    """The runner's prediction, its grasps re-ranked by the checks (``checks`` None where they are off)
+    and cut to top_k, and the network size used."""
+
+    prediction: Prediction
+    grasps: list[tuple[Grasp, GraspChecks | None]]
+    size: int
+
+
+def network_size(options: GraspOptions, roi: Roi, depth: np.ndarray) -> int:
+    if options.size == "auto":
+        return auto_size(roi, depth, options.fx, MAX_SIZE)
+    return options.size
+
+
+def request_roi(options: GraspOptions, width: int, height: int) -> Roi:
+    box = options.roi_box
+    roi = Roi(*box) if box is not None else Roi.default(width, height)
+    roi.check_inside(width, height)
+    return roi
+
+
+def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options: GraspOptions,
+                    gripper: Gripper) -> CheckedPrediction:
+    """Prediction, checks and ranking of one request on decoded images (what /grasp does after decoding)."""
+    height, width = depth.shape
+    roi = request_roi(options, width, height)
+    size = network_size(options, roi, depth)
+    candidates = max(options.top_k, CHECK_CANDIDATES) if options.checks else options.top_k
+    prediction = runner.predict(rgb, depth, roi, size, candidates, with_maps=options.maps != "none")
+    start = time.perf_counter()
+    if options.checks:
+        ranked: list[CheckedGrasp] = rank_grasps(prediction.grasps, depth, options.gripper(gripper),
+                                                 intrinsics_of(options), bounds=tuple(roi.as_list()))
+        grasps = [(c.grasp, c.checks) for c in ranked]
+    else:
+        grasps = [(g, None) for g in prediction.grasps]
+    prediction.timing_ms["postprocess"] += (time.perf_counter() - start) * 1000
+    return CheckedPrediction(prediction, grasps[:options.top_k], size)
+
+
+def _result(grasp: Grasp, checks: GraspChecks | None, depth: np.ndarray, options: GraspOptions) -> GraspResult:
+    camera, base = _poses(grasp, depth, options)
+    return GraspResult(
+        x=grasp.x, y=grasp.y, angle=grasp.angle, length=grasp.length, width=grasp.width,
+        quality=grasp.quality, corners=grasp.corners().tolist(), camera=camera, base=base,
+        checks=None if checks is None else GraspCheckResults(**checks.as_dict()),
+        checked_ok=None if checks is None else checks.passed,
+    )
+
+
 def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, options: GraspOptions,
-                 max_pixels: int) -> GraspResponse:
+                 max_pixels: int, gripper: Gripper | None = None) -> GraspResponse:
+    """``gripper``: the service's default gripper (the requests' overrides apply on top)."""
     start = time.perf_counter()
     rgb = decode_rgb(rgb_bytes, max_pixels)
     depth = decode_depth(depth_bytes, max_pixels, options.depth_scale)
@@ -64,20 +129,10 @@ def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, opti
         )
     decode_ms = (time.perf_counter() - start) * 1000
 
-    height, width = depth.shape
-    box = options.roi_box
-    roi = Roi(*box) if box is not None else Roi.default(width, height)
-    roi.check_inside(width, height)
-    prediction = runner.predict(rgb, depth, roi, options.size, options.top_k, with_maps=options.maps != "none")
-
+    checked = predict_checked(runner, rgb, depth, options, gripper or Gripper())
+    prediction = checked.prediction
     post_start = time.perf_counter()
-    results = []
-    for grasp in prediction.grasps:
-        camera, base = _poses(grasp, depth, options)
-        results.append(GraspResult(
-            x=grasp.x, y=grasp.y, angle=grasp.angle, length=grasp.length, width=grasp.width,
-            quality=grasp.quality, corners=grasp.corners().tolist(), camera=camera, base=base,
-        ))
+    results = [_result(grasp, checks, depth, options) for grasp, checks in checked.grasps]
     maps = maps_result(prediction) if prediction.maps is not None else None
     timing = dict(prediction.timing_ms)
     timing["postprocess"] += (time.perf_counter() - post_start) * 1000
@@ -85,6 +140,6 @@ def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, opti
     timing["total"] = (time.perf_counter() - start) * 1000
     info = runner.info
     return GraspResponse(
-        grasps=results, maps=maps, timing_ms=Timing(**timing),
+        grasps=results, size=checked.size, maps=maps, timing_ms=Timing(**timing),
         model=ModelSummary(name=info.name, version=info.version, sha256=info.sha256),
     )

@@ -6,13 +6,22 @@ input by ``grasp.inputs.make_input`` (the function training uses), zero-padded t
 (zero is the mean of every normalised channel) and run. The maps are cropped back to the unpadded
 region, decoded by ``grasp.maps.decode``, and the grasps mapped back through the resize and the
 crop into the image's own pixels.
+
+Where the network's input ends (the image's border, where the ROI touches it, and the zero
+padding) its convolutions see a step that real scenes do not have, and Q can peak there off every
+object. Q is therefore suppressed in a band of ``EDGE_MARGIN`` pixels (at the 224 training size;
+proportional at other sizes) along those edges, and no returned grasp has its centre in the band.
+ROI edges inside the image keep their grasps: the scene goes on beyond them.
+
+``auto_size`` picks the network size from the intrinsics and the depth so that the objects have
+the pixels per metre the network was trained at (``TRAINING_PIXELS_PER_METRE``).
 """
 from __future__ import annotations
 
 import hashlib
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -26,6 +35,10 @@ from grasp.rectangle import Grasp
 from service.errors import unprocessable
 
 OUTPUT_NAMES = ("q", "cos2", "sin2", "width")
+EDGE_MARGIN = 8  # network pixels at CROP_SIZE where no grasp centre may lie (see the module docstring)
+# Training crops are 224 x 224 at native resolution of Cornell-like images (fx ~ 580 px, objects at
+# ~1.0-1.2 m): about 500 pixels per metre at the objects.
+TRAINING_PIXELS_PER_METRE = 500.0
 
 
 @dataclass(frozen=True)
@@ -91,6 +104,45 @@ def back_to_image(roi: Roi, scale: tuple[float, float]) -> np.ndarray:
     """2 x 3 affine from network pixels to image pixels (cv2.resize's pixel-centre convention)."""
     sx, sy = scale
     return np.array([[1 / sx, 0.0, roi.x + 0.5 / sx - 0.5], [0.0, 1 / sy, roi.y + 0.5 / sy - 0.5]])
+
+
+def auto_size(roi: Roi, depth: np.ndarray, fx: float, largest: int) -> int:
+    """The network size giving the ROI's median depth ``TRAINING_PIXELS_PER_METRE``, a multiple of
+    ``SIZE_MULTIPLE`` in ``[SIZE_MULTIPLE, largest]``."""
+    crop = depth[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
+    valid = crop[~hole_mask(crop)]
+    if valid.size == 0:
+        raise unprocessable("no_valid_depth", f"depth has no valid pixel (> 0 and finite) inside roi {roi.as_list()}")
+    metres_per_pixel = float(np.median(valid)) / fx
+    wanted = max(roi.w, roi.h) * metres_per_pixel * TRAINING_PIXELS_PER_METRE
+    return int(min(max(round(wanted / SIZE_MULTIPLE), 1) * SIZE_MULTIPLE, largest))
+
+
+def edge_band(roi: Roi, image_shape: tuple[int, int], shape: tuple[int, int], padded_shape: tuple[int, int],
+              margin: int) -> tuple[int, int, int, int]:
+    """How many network pixels to keep free of grasps at the top, bottom, left and right of the
+    ``shape`` maps: ``margin`` where the ROI meets the image's border or the padding, else 0."""
+    height, width = image_shape
+    return (margin if roi.y == 0 else 0,
+            margin if roi.y + roi.h == height or padded_shape[0] > shape[0] else 0,
+            margin if roi.x == 0 else 0,
+            margin if roi.x + roi.w == width or padded_shape[1] > shape[1] else 0)
+
+
+def _suppressed(q: np.ndarray, band: tuple[int, int, int, int]) -> np.ndarray:
+    top, bottom, left, right = band
+    out = q.copy()
+    out[:top] = 0.0
+    out[out.shape[0] - bottom:] = 0.0
+    out[:, :left] = 0.0
+    out[:, out.shape[1] - right:] = 0.0
+    return out
+
+
+def _off_band(grasp: Grasp, band: tuple[int, int, int, int], shape: tuple[int, int]) -> bool:
+    """The grasp's centre (network pixels) lies outside the band."""
+    top, bottom, left, right = band
+    return top <= grasp.y < shape[0] - bottom and left <= grasp.x < shape[1] - right
 
 
 def _resized(image: np.ndarray, shape: tuple[int, int], interpolation: int) -> np.ndarray:
@@ -179,9 +231,12 @@ class GraspRunner:
         start = time.perf_counter()
         crop = GraspMaps(*(m[:shape[0], :shape[1]] for m in (raw.q, raw.cos2, raw.sin2, raw.width)))
         min_distance = max(1, round(DECODE_MIN_DISTANCE * size / CROP_SIZE))
-        found = decode(crop, top_k=top_k, min_distance=min_distance, threshold=DECODE_THRESHOLD)
+        band = edge_band(roi, depth.shape, shape, full.shape[1:], max(1, round(EDGE_MARGIN * size / CROP_SIZE)))
+        # Peaks on the band's inner edge are dropped below: a few extra keep top_k filled.
+        found = decode(replace(crop, q=_suppressed(crop.q, band)), top_k=top_k + 4, min_distance=min_distance,
+                       threshold=DECODE_THRESHOLD)
         affine = back_to_image(roi, scale)
-        grasps = [g.transformed(affine) for g in found]
+        grasps = [g.transformed(affine) for g in found if _off_band(g, band, shape)][:top_k]
         maps = smooth(crop) if with_maps else None
         timing["postprocess"] = (time.perf_counter() - start) * 1000
         return Prediction(grasps=grasps, maps=maps, roi=roi, scale=scale, timing_ms=timing)

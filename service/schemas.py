@@ -1,12 +1,15 @@
 """Request and response models of the HTTP API (they also write the OpenAPI spec)."""
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from grasp.camera import check_rigid_transform
+from grasp.checks import Gripper
+from service.settings import gripper_field
 
 MAPS_ENCODING = "float16-base64"
 ROI_PATTERN = r"^\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*$"
@@ -59,8 +62,11 @@ class GraspOptions(BaseModel):
         None, pattern=ROI_PATTERN, examples=["208,128,224,224"],
         description="x,y,w,h in pixels of the image as sent; default the centred 224 x 224 square.",
     )
-    size: int = Field(224, ge=32, le=MAX_SIZE, multiple_of=32,
-                      description="The ROI's longer side is scaled to this many pixels (aspect kept).")
+    size: Annotated[int, Field(ge=32, le=MAX_SIZE, multiple_of=32)] | Literal["auto"] = Field(
+        224, examples=[224, "auto"],
+        description="The ROI's longer side is scaled to this many pixels (aspect kept). 'auto' (needs the "
+                    "intrinsics): the size at which the ROI's median depth has the ~500 pixels per metre the "
+                    "network was trained at, a multiple of 32 within the limits.")
     top_k: int = Field(1, ge=1, le=50, description="How many grasps to return at most, best first.")
     maps: Literal["none", "float16-base64"] = Field(
         MAPS_ENCODING, description="'none' to leave the maps out of the response.")
@@ -75,6 +81,18 @@ class GraspOptions(BaseModel):
         description="16 comma-separated numbers, the row-major 4 x 4 camera-to-robot-base transform "
                     "(needs the intrinsics).",
     )
+    checks: bool = Field(
+        True, description="Check candidate grasps against the depth and the gripper and return those that pass "
+                          "first (see GraspResult.checks); false: the network's ranking alone.")
+    gripper_max_opening: float | None = gripper_field(
+        "max_opening", None, description="The gripper's largest opening, metres (default from the service's "
+                                         "CFFGN_GRIPPER_MAX_OPENING; checked only with the intrinsics).")
+    gripper_finger_width: float | None = gripper_field(
+        "finger_width", None, description="Finger extent across the opening axis, metres (default "
+                                          "CFFGN_GRIPPER_FINGER_WIDTH; without intrinsics the jaw size is used).")
+    gripper_finger_depth: float | None = gripper_field(
+        "finger_depth", None, description="How far below the object's top the fingertips must reach, metres "
+                                          "(default CFFGN_GRIPPER_FINGER_DEPTH).")
 
     @field_validator("roi")
     @classmethod
@@ -95,6 +113,8 @@ class GraspOptions(BaseModel):
             raise ValueError(f"camera intrinsics need all of fx, fy, cx, cy; got only {', '.join(given)}")
         if self.camera_to_base is not None and not given:
             raise ValueError("camera_to_base needs the camera intrinsics fx, fy, cx, cy")
+        if self.size == "auto" and not given:
+            raise ValueError("size=auto needs the camera intrinsics fx, fy, cx, cy (it scales by metres)")
         return self
 
     @property
@@ -108,6 +128,11 @@ class GraspOptions(BaseModel):
     @property
     def has_intrinsics(self) -> bool:
         return self.fx is not None
+
+    def gripper(self, default: Gripper) -> Gripper:
+        """``default`` (the service's) with this request's overrides."""
+        overrides = {name: getattr(self, f"gripper_{name}") for name in ("max_opening", "finger_width", "finger_depth")}
+        return replace(default, **{name: value for name, value in overrides.items() if value is not None})
 
 
 class GraspJSONRequest(GraspOptions):
@@ -136,6 +161,22 @@ class BasePose(BaseModel):
     quaternion: list[float] = Field(description="Orientation x, y, z, w in the robot's base frame.")
 
 
+class GraspCheckResults(BaseModel):
+    """true: passed; false: failed; null: not checked. Heights are along the optical axis, metres."""
+
+    support: bool | None = Field(description="A support plane (the table) was fitted to the depth in the ROI.")
+    on_object: bool | None = Field(description="The centre stands at least 5 mm above the support "
+                                               "(null without a support plane).")
+    opening: bool | None = Field(description="The opening in metres (length * z / fx) is within (0, "
+                                             "gripper_max_opening]; null without the intrinsics.")
+    fingers_clear: bool | None = Field(
+        description="At both finger positions the surface is low enough for the fingertips to reach "
+                    "gripper_finger_depth below the object's top (or just above the support): no finger lands "
+                    "on the object or on another one. Without intrinsics the finger footprint is in pixels "
+                    "(the jaw size).")
+    in_image: bool | None = Field(description="The rectangle, fingers included, lies inside the ROI.")
+
+
 class GraspResult(BaseModel):
     x: float = Field(description="Centre column, pixels of the image as sent.")
     y: float = Field(description="Centre row, pixels of the image as sent.")
@@ -146,6 +187,10 @@ class GraspResult(BaseModel):
     corners: list[list[float]] = Field(description="The rectangle's 4 corners [x, y]; corner 0 -> 1 is the opening axis.")
     camera: CameraPose | None = Field(None, description="With intrinsics: the grasp in the camera frame.")
     base: BasePose | None = Field(None, description="With camera_to_base: the grasp in the robot's base frame.")
+    checks: GraspCheckResults | None = Field(None, description="The depth checks (null with checks=false).")
+    checked_ok: bool | None = Field(
+        None, description="No check failed (null with checks=false). Grasps that pass come first, each group "
+                          "best quality first.")
 
 
 class MapsResult(BaseModel):
@@ -175,6 +220,7 @@ class ModelSummary(BaseModel):
 
 class GraspResponse(BaseModel):
     grasps: list[GraspResult] = Field(description="Best first; empty when no grasp is above the quality threshold.")
+    size: int = Field(description="The network size the ROI was scaled to (the chosen one with size=auto).")
     maps: MapsResult | None
     timing_ms: Timing
     model: ModelSummary

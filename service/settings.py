@@ -2,7 +2,9 @@
 
 Variables: CFFGN_MODEL (ONNX file), CFFGN_THREADS (onnxruntime intra-op threads, 0 = one per core),
 CFFGN_WORKERS (requests processed at once, the rest queue), CFFGN_MAX_BODY_BYTES, CFFGN_MAX_PIXELS,
-CFFGN_API_KEY (unset: no key needed), HOST, PORT.
+CFFGN_API_KEY (unset: no key needed), HOST, PORT; the gripper the depth checks assume, in metres:
+CFFGN_GRIPPER_MAX_OPENING, CFFGN_GRIPPER_FINGER_WIDTH, CFFGN_GRIPPER_FINGER_THICKNESS,
+CFFGN_GRIPPER_FINGER_DEPTH (defaults and bounds: ``grasp.checks.GRIPPER_LIMITS``).
 """
 from __future__ import annotations
 
@@ -11,6 +13,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from grasp.checks import GRIPPER_LIMITS, Gripper
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_MODEL = REPO_ROOT / "models" / "cffgn-synthetic.onnx"
@@ -23,9 +27,19 @@ ENVIRONMENT = {
     "CFFGN_MAX_BODY_BYTES": "max_body_bytes",
     "CFFGN_MAX_PIXELS": "max_pixels",
     "CFFGN_API_KEY": "api_key",
+    "CFFGN_GRIPPER_MAX_OPENING": "gripper_max_opening",
+    "CFFGN_GRIPPER_FINGER_WIDTH": "gripper_finger_width",
+    "CFFGN_GRIPPER_FINGER_THICKNESS": "gripper_finger_thickness",
+    "CFFGN_GRIPPER_FINGER_DEPTH": "gripper_finger_depth",
     "HOST": "host",
     "PORT": "port",
 }
+
+
+def gripper_field(name: str, default=..., description: str | None = None):
+    """A gripper dimension in metres with the bounds of ``GRIPPER_LIMITS`` (``default`` ... = its own)."""
+    initial, bound = GRIPPER_LIMITS[name]
+    return Field(initial if default is ... else default, gt=0, le=bound, allow_inf_nan=False, description=description)
 
 
 class Settings(BaseModel):
@@ -39,6 +53,15 @@ class Settings(BaseModel):
     api_key: str | None = None
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
+    gripper_max_opening: float = gripper_field("max_opening")
+    gripper_finger_width: float = gripper_field("finger_width")
+    gripper_finger_thickness: float = gripper_field("finger_thickness")
+    gripper_finger_depth: float = gripper_field("finger_depth")
+
+    @property
+    def gripper(self) -> Gripper:
+        return Gripper(self.gripper_max_opening, self.gripper_finger_width, self.gripper_finger_thickness,
+                       self.gripper_finger_depth)
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> "Settings":

@@ -1,0 +1,322 @@
+"""Physical checks of candidate grasps against the depth image and a gripper model (numpy + OpenCV).
+
+The support surface (the table) is a plane fitted robustly (RANSAC, then re-weighted least squares
+on its inliers) to a random subsample of the valid depth pixels of a region. For a pinhole camera a
+plane ``n . X = 1`` has inverse depth *affine in the pixel coordinates*:
+``1 / z = a u + b v + c`` with ``(a fx, b fy, a cx + b cy + c) = n``. The fit is done in that form,
+so it is the exact 3-D plane of the camera frame whether or not the intrinsics are known; with them,
+``SupportPlane.in_camera`` gives the plane's normal and distance in metres. (For range images,
+Cornell's distance-from-the-camera depth, the form is an approximation that holds over a window
+of moderate field of view.)
+
+Heights are measured along the optical axis, the direction the service's grasp approaches from
+(its pose is a rotation about the optical z axis): ``height = plane depth - depth``, metres.
+
+The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
+
+* ``support``: a support plane was found in the region;
+* ``on_object``: the centre stands at least ``OBJECT_MIN_HEIGHT`` above the support
+  (``None`` without a support plane);
+* ``opening``: the opening ``length * z / fx`` is in ``(0, max_opening]`` (``None`` without
+  intrinsics: pixels cannot be turned into metres);
+* ``fingers_clear``: at both ends of the opening axis, over a finger footprint (``finger_thickness``
+  along the axis, ``finger_width`` across it), the surface is low enough for the fingertips to go
+  down to ``finger_depth`` below the object's top at the centre (or to just above the support where
+  the object is lower than that): the fingers land neither on the object itself nor on another one.
+  Holes are unknown: the valid pixels of a footprint decide, and a footprint with no valid pixel
+  fails (nothing shows the finger can go down there). Without intrinsics the footprint is the
+  network's jaw size across and the gripper's thickness-to-width proportion along;
+* ``in_image``: the whole rectangle, fingers included, lies inside the bounds (the image or the
+  region of interest the network saw), so no part of it sits on padding or beyond the border.
+
+Without valid depth within ``grasp.camera.DEFAULT_DEPTH_RADIUS`` pixels of the centre, the checks
+that need the object's top (on_object, opening, fingers_clear) fail.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from grasp.camera import Intrinsics, robust_depth
+from grasp.inputs import hole_mask
+from grasp.rectangle import Grasp
+
+# Gripper dimensions: (default, upper bound) in metres; every one must be > 0 and finite.
+GRIPPER_LIMITS = {
+    "max_opening": (0.085, 0.5),      # a Robotiq 2F-85-class parallel gripper
+    "finger_width": (0.022, 0.2),     # jaw extent across the opening axis
+    "finger_thickness": (0.01, 0.1),  # along the opening axis
+    "finger_depth": (0.02, 0.2),      # how far below the object's top the fingertips must reach
+}
+
+PLANE_POINTS = 4000          # valid pixels (a random subsample) the support plane is fitted on
+PLANE_ITERATIONS = 256       # RANSAC hypotheses
+PLANE_TOLERANCE = 0.008      # metres of depth: an inlier of the support plane (sensor noise and flatness)
+PLANE_MIN_FRACTION = 0.15    # the plane must explain at least this share of the sampled pixels
+PLANE_MIN_POINTS = 30
+PLANE_SEED = 0               # fixed: the same image gives the same plane
+OBJECT_MIN_HEIGHT = 0.005    # metres above the support for the centre to count as on an object
+TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
+FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
+BLOCKED_FRACTION = 0.1       # a footprint is blocked when more of its valid pixels than this stand too high
+CHECK_NAMES = ("support", "on_object", "opening", "fingers_clear", "in_image")
+
+
+@dataclass(frozen=True)
+class Gripper:
+    """A parallel-jaw gripper, metres (see ``GRIPPER_LIMITS`` for the defaults and the bounds)."""
+
+    max_opening: float = GRIPPER_LIMITS["max_opening"][0]
+    finger_width: float = GRIPPER_LIMITS["finger_width"][0]
+    finger_thickness: float = GRIPPER_LIMITS["finger_thickness"][0]
+    finger_depth: float = GRIPPER_LIMITS["finger_depth"][0]
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            object.__setattr__(self, field.name, check_dimension(field.name, getattr(self, field.name)))
+
+
+def check_dimension(name: str, value) -> float:
+    """``value`` as a float, or a ValueError saying which bound of ``GRIPPER_LIMITS[name]`` it breaks."""
+    bound = GRIPPER_LIMITS[name][1]
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"gripper {name} must be a number of metres, got {value!r}") from None
+    if not math.isfinite(number) or not 0 < number <= bound:
+        raise ValueError(f"gripper {name} must be in (0, {bound}] metres, got {value!r}")
+    return number
+
+
+# ----------------------------------------------------------------- the support plane
+@dataclass(frozen=True)
+class SupportPlane:
+    """``1 / z = a u + b v + c`` over pixels ``(u, v)`` = (column, row) of the image."""
+
+    a: float
+    b: float
+    c: float
+    inlier_fraction: float
+
+    def depth_at(self, u, v) -> np.ndarray:
+        """The plane's depth (metres) at pixels ``(u, v)``; ``inf`` where the plane is behind the camera."""
+        inverse = self.a * np.asarray(u, np.float64) + self.b * np.asarray(v, np.float64) + self.c
+        with np.errstate(divide="ignore"):
+            return np.where(inverse > 0, 1.0 / np.maximum(inverse, 1e-12), np.inf)
+
+    def height(self, u, v, z) -> np.ndarray:
+        """How far the surface at depth ``z`` stands above the plane along the optical axis (metres)."""
+        return self.depth_at(u, v) - np.asarray(z, np.float64)
+
+    def in_camera(self, intrinsics: Intrinsics) -> tuple[np.ndarray, float]:
+        """The unit normal pointing at the camera and the camera's distance from the plane (metres)."""
+        k = intrinsics
+        n = np.array([self.a * k.fx, self.b * k.fy, self.a * k.cx + self.b * k.cy + self.c])
+        norm = float(np.linalg.norm(n))
+        return -n / norm, 1.0 / norm
+
+
+def _valid_samples(depth: np.ndarray, bounds: tuple[int, int, int, int], rng) -> np.ndarray:
+    """``(N, 3)`` of ``u, v, z`` for up to ``PLANE_POINTS`` random valid pixels inside ``bounds``."""
+    x, y, w, h = bounds
+    region = depth[y:y + h, x:x + w]
+    rows, cols = np.nonzero(~hole_mask(region))
+    if len(rows) > PLANE_POINTS:
+        keep = rng.choice(len(rows), PLANE_POINTS, replace=False)
+        rows, cols = rows[keep], cols[keep]
+    return np.stack([cols + x, rows + y, region[rows, cols]], axis=1).astype(np.float64)
+
+
+def _inverse_depth_fit(points: np.ndarray, weights: np.ndarray) -> np.ndarray | None:
+    """Weighted least-squares ``(a, b, c)`` of ``1 / z = a u + b v + c``."""
+    design = np.column_stack([points[:, 0], points[:, 1], np.ones(len(points))]) * weights[:, None]
+    solution, _, rank, _ = np.linalg.lstsq(design, weights / points[:, 2], rcond=None)
+    return solution if rank == 3 else None
+
+
+def _depth_residuals(model: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``|z - plane depth|`` for every point under each of ``(K, 3)`` models: ``(K, N)``."""
+    inverse = np.atleast_2d(model) @ np.column_stack([points[:, 0], points[:, 1], np.ones(len(points))]).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        residual = np.abs(points[:, 2] - 1.0 / inverse)
+    return np.where(inverse > 0, residual, np.inf)
+
+
+def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:
+    """The dominant plane of the valid depth inside ``bounds`` (x, y, w, h; default the whole image).
+
+    RANSAC on 3-point hypotheses keeps the one most pixels agree with (within ``PLANE_TOLERANCE``),
+    then two rounds of least squares on its inliers, weighted by ``z^2`` so that the residual is in
+    metres of depth. ``None`` when too few valid pixels or no plane explains ``PLANE_MIN_FRACTION``
+    of them: objects and clutter may cover a minority of the region, not most of it.
+    """
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be a 2-D H x W array, got shape {d.shape}")
+    bounds = bounds or (0, 0, d.shape[1], d.shape[0])
+    rng = np.random.default_rng(PLANE_SEED)
+    points = _valid_samples(d, bounds, rng)
+    if len(points) < PLANE_MIN_POINTS:
+        return None
+    triples = rng.integers(0, len(points), size=(PLANE_ITERATIONS, 3))
+    systems = np.concatenate([points[triples][:, :, :2], np.ones((PLANE_ITERATIONS, 3, 1))], axis=2)
+    solvable = np.abs(np.linalg.det(systems)) > 1e-6
+    if not solvable.any():
+        return None
+    models = np.linalg.solve(systems[solvable], 1.0 / points[triples[solvable]][:, :, 2:])[:, :, 0]
+    counts = (_depth_residuals(models, points) < PLANE_TOLERANCE).sum(axis=1)
+    model = models[int(np.argmax(counts))]
+    for _ in range(2):
+        inliers = _depth_residuals(model, points)[0] < PLANE_TOLERANCE
+        if inliers.sum() < PLANE_MIN_POINTS:
+            return None
+        refined = _inverse_depth_fit(points[inliers], points[inliers, 2] ** 2)
+        if refined is None:
+            return None
+        model = refined
+    fraction = float((_depth_residuals(model, points)[0] < PLANE_TOLERANCE).mean())
+    if fraction < PLANE_MIN_FRACTION:
+        return None
+    return SupportPlane(float(model[0]), float(model[1]), float(model[2]), fraction)
+
+
+# ----------------------------------------------------------------- one grasp
+@dataclass(frozen=True)
+class GraspChecks:
+    """Each check True / False, or None where it was not checked (see the module docstring)."""
+
+    support: bool | None
+    on_object: bool | None
+    opening: bool | None
+    fingers_clear: bool | None
+    in_image: bool | None
+
+    @property
+    def passed(self) -> bool:
+        """No check failed (those not checked do not count)."""
+        return all(value is not False for value in asdict(self).values())
+
+    def as_dict(self) -> dict[str, bool | None]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class CheckedGrasp:
+    grasp: Grasp
+    checks: GraspChecks
+
+
+@dataclass(frozen=True)
+class Fingers:
+    """The finger footprints of one grasp, in pixels: centres, thickness (along) and width (across)."""
+
+    centres: tuple[tuple[float, float], tuple[float, float]]
+    thickness: float
+    width: float
+
+
+def finger_footprints(grasp: Grasp, gripper: Gripper, pixels_per_metre: float | None) -> Fingers:
+    """Where the two fingers land: just outside the ends of the opening axis.
+
+    With ``pixels_per_metre`` (at the object) the gripper's own finger size; without, the network's
+    jaw size across and the gripper's thickness-to-width proportion along.
+    """
+    if pixels_per_metre is None:
+        width = grasp.width
+        thickness = grasp.width * gripper.finger_thickness / gripper.finger_width
+    else:
+        width = gripper.finger_width * pixels_per_metre
+        thickness = gripper.finger_thickness * pixels_per_metre
+    width, thickness = max(width, 1.0), max(thickness, 1.0)
+    reach = grasp.length / 2 + thickness / 2
+    dx, dy = reach * math.cos(grasp.angle), -reach * math.sin(grasp.angle)
+    return Fingers(((grasp.x - dx, grasp.y - dy), (grasp.x + dx, grasp.y + dy)), thickness, width)
+
+
+def _footprint_pixels(centre: tuple[float, float], angle: float, thickness: float, width: float,
+                      shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the image pixels whose centres lie in the rotated footprint (at least the
+    pixel under its centre where that is in the image)."""
+    h, w = shape
+    x, y = centre
+    reach = int(math.ceil(math.hypot(thickness, width) / 2)) + 1
+    r0, r1 = max(int(round(y)) - reach, 0), min(int(round(y)) + reach + 1, h)
+    c0, c1 = max(int(round(x)) - reach, 0), min(int(round(x)) + reach + 1, w)
+    if r0 >= r1 or c0 >= c1:
+        return np.empty(0, int), np.empty(0, int)
+    rows, cols = np.mgrid[r0:r1, c0:c1]
+    along = (cols - x) * math.cos(angle) - (rows - y) * math.sin(angle)
+    across = (cols - x) * math.sin(angle) + (rows - y) * math.cos(angle)
+    inside = (np.abs(along) <= thickness / 2) & (np.abs(across) <= width / 2)
+    r, c = int(round(y)), int(round(x))
+    if not inside.any() and r0 <= r < r1 and c0 <= c < c1:
+        inside[r - r0, c - c0] = True
+    return rows[inside], cols[inside]
+
+
+def _finger_can_descend(depth: np.ndarray, rows, cols, top: float, gripper: Gripper,
+                        plane: SupportPlane | None) -> bool:
+    """True when at most ``BLOCKED_FRACTION`` of the footprint's valid pixels stand above the depth
+    the fingertip must reach: ``finger_depth`` below the top, or just above the support if that is higher."""
+    z = depth[rows, cols].astype(np.float64)
+    valid = ~hole_mask(z)
+    if not valid.any():
+        return False
+    target = np.full(int(valid.sum()), top + gripper.finger_depth)
+    if plane is not None:
+        target = np.minimum(target, plane.depth_at(cols[valid], rows[valid]) - TABLE_MARGIN)
+    blocked = z[valid] < target - FINGER_TOLERANCE
+    return float(blocked.mean()) <= BLOCKED_FRACTION
+
+
+def _inside(grasp: Grasp, fingers: Fingers, bounds: tuple[int, int, int, int]) -> bool:
+    """The rectangle lengthened by both fingers (and as wide as the wider of jaw and finger) lies in
+    ``bounds``, pixel edges included."""
+    outline = Grasp(grasp.x, grasp.y, grasp.angle, grasp.length + 2 * fingers.thickness,
+                    max(grasp.width, fingers.width))
+    corners = outline.corners()
+    x, y, w, h = bounds
+    return bool(((corners[:, 0] >= x - 0.5) & (corners[:, 0] <= x + w - 0.5)
+                 & (corners[:, 1] >= y - 0.5) & (corners[:, 1] <= y + h - 0.5)).all())
+
+
+def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | None,
+                intrinsics: Intrinsics | None = None,
+                bounds: tuple[int, int, int, int] | None = None) -> GraspChecks:
+    """The checks of one grasp (pixels of ``depth``, metres) against ``plane`` from ``fit_support``."""
+    d = np.asarray(depth)
+    bounds = bounds or (0, 0, d.shape[1], d.shape[0])
+    top = robust_depth(d, grasp.x, grasp.y)
+    scale = None if intrinsics is None or top is None else 0.5 * (intrinsics.fx + intrinsics.fy) / top
+    fingers = finger_footprints(grasp, gripper, scale)
+    in_image = _inside(grasp, fingers, bounds)
+    if top is None:
+        return GraspChecks(plane is not None, False, None if intrinsics is None else False, False, in_image)
+    on_object = None if plane is None else bool(plane.height(grasp.x, grasp.y, top) >= OBJECT_MIN_HEIGHT)
+    opening = None
+    if intrinsics is not None:
+        opening = bool(0 < grasp.length * top / intrinsics.fx <= gripper.max_opening)
+    clear = all(
+        _finger_can_descend(d, *_footprint_pixels(centre, grasp.angle, fingers.thickness, fingers.width, d.shape),
+                            top, gripper, plane)
+        for centre in fingers.centres
+    )
+    return GraspChecks(plane is not None, on_object, opening, clear, in_image)
+
+
+# ----------------------------------------------------------------- ranking
+def rank_grasps(grasps, depth, gripper: Gripper, intrinsics: Intrinsics | None = None,
+                bounds: tuple[int, int, int, int] | None = None,
+                plane: SupportPlane | None = None) -> list[CheckedGrasp]:
+    """``grasps`` re-ranked: those passing every check first, then the rest, each group by quality.
+
+    The support plane is fitted inside ``bounds`` unless one is given.
+    """
+    d = np.asarray(depth)
+    if plane is None:
+        plane = fit_support(d, bounds)
+    checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds)) for g in grasps]
+    # Stable sort: equal qualities keep the network's order.
+    return sorted(checked, key=lambda c: (not c.checks.passed, -c.grasp.quality))
