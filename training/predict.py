@@ -28,8 +28,9 @@ def predict_grasps(model: torch.nn.Module, x: torch.Tensor, top_k: int = 1) -> l
 
 @torch.no_grad()
 def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_size: int = 16,
-                   indices: list[int] | None = None) -> list[dict]:
-    """Per image: its index, the top-1 grasp (or None) and whether it is correct under the metric.
+                   indices: list[int] | None = None, top_k: int = 1) -> list[dict]:
+    """Per image: its index, the top-1 grasp (or None) and whether it is correct under the metric,
+    the first ``top_k`` decoded grasps (best first) and the ground truth, both in the view's pixels.
 
     `dataset.view(i)` gives the image and its ground truth in the network's pixels; each image is
     read once, and the input is built by grasp.inputs.make_input as everywhere else.
@@ -41,10 +42,11 @@ def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_
         chunk = indices[start : start + batch_size]
         views = [dataset.view(i) for i in chunk]
         x = torch.stack([torch.from_numpy(make_input(v.rgb, v.depth)) for v in views]).to(device)
-        for i, view, grasps in zip(chunk, views, predict_grasps(model, x)):
+        for i, view, grasps in zip(chunk, views, predict_grasps(model, x, top_k)):
             best = grasps[0] if grasps else None
             ok = best is not None and grasp_success(best, view.grasps)
-            results.append({"index": i, "grasp": best, "correct": bool(ok)})
+            results.append({"index": i, "grasp": best, "correct": bool(ok), "grasps": grasps,
+                            "truth": view.grasps})
     return results
 
 

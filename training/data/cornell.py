@@ -110,17 +110,25 @@ def read_object_ids(root) -> dict[int, str] | None:
         return None
     ids: dict[int, str] = {}
     for path in files:
-        for number, line in enumerate(path.read_text().splitlines(), 1):
-            fields = line.split()
-            if not fields or fields[0].startswith("#"):
-                continue
-            try:
-                image = int(fields[0])
-            except ValueError:
-                raise ValueError(f"{path}:{number}: expected 'image_number object_id ...', got {line.strip()!r}") from None
-            if len(fields) < 2:
-                raise ValueError(f"{path}:{number}: no object id after the image number")
-            ids[image] = fields[1]
+        ids.update(read_object_file(path))
+    return ids
+
+
+def read_object_file(path) -> dict[int, str]:
+    """Image number -> object id from one ``z.txt``-format file (``#`` lines are comments)."""
+    path = Path(path)
+    ids: dict[int, str] = {}
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        try:
+            image = int(fields[0])
+        except ValueError:
+            raise ValueError(f"{path}:{number}: expected 'image_number object_id ...', got {line.strip()!r}") from None
+        if len(fields) < 2:
+            raise ValueError(f"{path}:{number}: no object id after the image number")
+        ids[image] = fields[1]
     return ids
 
 
