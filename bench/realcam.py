@@ -1,0 +1,237 @@
+"""`python -m bench.realcam --model FILE`: how often the service's top grasp is physically sound on
+real camera frames, with the depth checks off and on, at a fixed and at the automatic size; and the
+top-1 rectangle-metric accuracy on real Cornell images with the checks off and on.
+
+Everything runs through ``service.pipeline.predict_checked`` (the ONNX model through
+``service.runner.GraspRunner``, the checks and the ranking exactly as POST /grasp does after decoding).
+
+Realcam frames (``--root``, the layout of /work/shared/data/realcam): the ROI is the whole frame;
+"fixed" is the network at the frame's own resolution (size = its longer side), "auto" is size=auto.
+A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
+least 5 mm above the support plane fitted to the frame), its opening is one the gripper has, and
+both fingers can go down beside the object (``grasp.checks``). With the checks on, the ranker uses
+the same depth tests as this judge, so only the mask part is an independent measurement: it is
+reported on its own for the frames that have masks.
+
+Cornell (``--cornell``, pcdXXXXcpos.txt images): the Cornell protocol's ROI, the 224 x 224 window
+centred on the mean of the labelled centres kept inside the image, at size 224; no intrinsics, so
+the checks are the pixel-space ones. A prediction succeeds when ``grasp.metric.grasp_success``
+matches it to a labelled rectangle.
+
+Prints Markdown tables (fractions with 95 % Wilson intervals) and writes a contact sheet PNG of the
+frames with the top grasp drawn, checks off beside checks on.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from grasp.camera import Intrinsics
+from grasp.checks import Gripper, check_grasp, fit_support
+from grasp.constants import CROP_SIZE
+from grasp.imageio import read_depth
+from grasp.metric import grasp_success
+from grasp.rectangle import Grasp
+from service.overlay import draw_grasps
+from service.pipeline import predict_checked
+from service.runner import GraspRunner
+from service.schemas import GraspOptions
+from service.settings import DEFAULT_MODEL
+
+DEFAULT_REALCAM = Path("/work/shared/data/realcam")
+DEFAULT_CORNELL = Path("/work/shared/data/cornell-dev/01")
+SIZES = ("fixed", "auto")
+TILE = (320, 240)  # contact sheet tile, width x height
+SHEET_COLUMNS = 4  # frames per row (each frame: checks off | checks on)
+Z_95 = 1.959964
+
+
+def wilson_interval(successes: int, total: int, z: float = Z_95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (``(0, 1)`` when ``total`` is 0)."""
+    if total == 0:
+        return 0.0, 1.0
+    p = successes / total
+    denominator = 1 + z * z / total
+    centre = (p + z * z / (2 * total)) / denominator
+    half = z * math.sqrt(p * (1 - p) / total + z * z / (4 * total * total)) / denominator
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclass(frozen=True)
+class Frame:
+    name: str
+    rgb: np.ndarray              # uint8 RGB
+    depth: np.ndarray            # float32 metres
+    intrinsics: Intrinsics
+    mask: np.ndarray | None      # bool, True on objects
+
+
+def read_frames(root: Path) -> list[Frame]:
+    frames = []
+    for folder in sorted(p for p in root.iterdir() if (p / "meta.json").is_file()):
+        meta = json.loads((folder / "meta.json").read_text())
+        rgb = cv2.cvtColor(cv2.imread(str(folder / "rgb.png"), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        mask_path = folder / "mask.png"
+        mask = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED) > 0 if mask_path.is_file() else None
+        frames.append(Frame(folder.name, rgb, read_depth(folder / "depth.tiff"),
+                            Intrinsics(meta["fx"], meta["fy"], meta["cx"], meta["cy"]), mask))
+    if not frames:
+        raise SystemExit(f"no frames (folders with meta.json) under {root}")
+    return frames
+
+
+@dataclass(frozen=True)
+class Verdict:
+    on_object: bool      # by the mask where there is one, else by the support plane
+    by_mask: bool        # whether on_object came from the mask
+    sound: bool
+
+
+def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
+    """Is the top grasp physically sound? (see the module docstring)"""
+    if grasp is None:
+        return Verdict(False, frame.mask is not None, False)
+    checks = check_grasp(grasp, frame.depth, gripper, fit_support(frame.depth), frame.intrinsics)
+    if frame.mask is not None:
+        r, c = int(round(grasp.y)), int(round(grasp.x))
+        inside = 0 <= r < frame.mask.shape[0] and 0 <= c < frame.mask.shape[1]
+        on_object = bool(inside and frame.mask[r, c])
+    else:
+        on_object = checks.on_object is True
+    return Verdict(on_object, frame.mask is not None, on_object and checks.opening is True
+                   and checks.fingers_clear is True)
+
+
+def frame_options(frame: Frame, size: str, checks: bool) -> GraspOptions:
+    height, width = frame.depth.shape
+    k = frame.intrinsics
+    return GraspOptions(roi=f"0,0,{width},{height}", size="auto" if size == "auto" else -(-max(width, height) // 32) * 32,
+                        top_k=1, maps="none", checks=checks, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
+
+
+def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: Gripper) -> tuple[Grasp | None, int]:
+    result = predict_checked(runner, rgb, depth, options, gripper)
+    return (result.grasps[0][0] if result.grasps else None), result.size
+
+
+def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper) -> dict:
+    """``{(size, checks): [(grasp, verdict, network size) per frame]}``."""
+    results = {}
+    for size in SIZES:
+        for checks in (False, True):
+            rows = []
+            for frame in frames:
+                grasp, used = top_grasp(runner, frame.rgb, frame.depth, frame_options(frame, size, checks), gripper)
+                rows.append((grasp, judge(grasp, frame, gripper), used))
+            results[size, checks] = rows
+    return results
+
+
+def cornell_roi(grasps, shape) -> str:
+    """The Cornell protocol's window (the one training evaluates on), as an ROI string."""
+    from training.data.torch_dataset import grasp_crop_affine  # imports torch: only for Cornell
+
+    affine = grasp_crop_affine(grasps, shape, CROP_SIZE)
+    return f"{int(-affine[0, 2])},{int(-affine[1, 2])},{CROP_SIZE},{CROP_SIZE}"
+
+
+def run_cornell(runner: GraspRunner, root: Path, gripper: Gripper) -> dict[bool, list[bool]]:
+    """``{checks: [top-1 success per image]}``."""
+    from training.data.cornell import CornellDataset  # reads files only, no torch
+
+    dataset = CornellDataset(root)
+    results: dict[bool, list[bool]] = {False: [], True: []}
+    for i in range(len(dataset)):
+        sample = dataset[i]
+        roi = cornell_roi(sample.grasps, sample.depth.shape)
+        for checks in (False, True):
+            options = GraspOptions(roi=roi, size=CROP_SIZE, top_k=1, maps="none", checks=checks)
+            grasp, _ = top_grasp(runner, sample.rgb, sample.depth, options, gripper)
+            results[checks].append(grasp_success(grasp, sample.grasps))
+    return results
+
+
+def fraction(successes: int, total: int) -> str:
+    low, high = wilson_interval(successes, total)
+    share = successes / total if total else 0.0
+    return f"{successes} / {total} | {100 * share:.1f} % | {100 * low:.1f}-{100 * high:.1f} %"
+
+
+def realcam_table(results: dict) -> str:
+    lines = ["| size | checks | sound top grasps | share | 95 % Wilson | centre on the mask (masked frames) |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for (size, checks), rows in results.items():
+        sound = sum(v.sound for _, v, _ in rows)
+        masked = [v for _, v, _ in rows if v.by_mask]
+        on_mask = sum(v.on_object for v in masked)
+        sizes = sorted({used for _, _, used in rows})
+        label = f"{size} ({', '.join(map(str, sizes))})"
+        lines.append(f"| {label} | {'on' if checks else 'off'} | {fraction(sound, len(rows))} | "
+                     f"{on_mask} / {len(masked)} |")
+    return "\n".join(lines)
+
+
+def cornell_table(results: dict[bool, list[bool]]) -> str:
+    lines = ["| checks | top-1 matches | share | 95 % Wilson |", "| --- | --- | --- | --- |"]
+    for checks, hits in results.items():
+        lines.append(f"| {'on' if checks else 'off'} | {fraction(sum(hits), len(hits))} |")
+    return "\n".join(lines)
+
+
+def _tile(frame: Frame, grasp: Grasp | None, verdict: Verdict, title: str) -> np.ndarray:
+    drawn = draw_grasps(frame.rgb, [grasp] if grasp is not None else [])
+    tile = cv2.resize(drawn, TILE, interpolation=cv2.INTER_AREA)
+    colour = (60, 220, 60) if verdict.sound else (240, 60, 60)
+    cv2.rectangle(tile, (0, 0), (TILE[0] - 1, TILE[1] - 1), colour, 3)
+    text = f"{frame.name} {title}: {'sound' if verdict.sound else 'not sound'}"
+    cv2.putText(tile, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(tile, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    return tile
+
+
+def contact_sheet(frames: list[Frame], results: dict, size: str) -> np.ndarray:
+    """RGB sheet: per frame the top grasp with checks off, then on (green border: sound)."""
+    pairs = [np.hstack([_tile(frame, *results[size, checks][i][:2], f"checks {'on' if checks else 'off'}")
+                        for checks in (False, True)]) for i, frame in enumerate(frames)]
+    blank = np.zeros_like(pairs[0])
+    pairs += [blank] * (-len(pairs) % SHEET_COLUMNS)
+    return np.vstack([np.hstack(pairs[i:i + SHEET_COLUMNS]) for i in range(0, len(pairs), SHEET_COLUMNS)])
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="ONNX model (default: the shipped one)")
+    parser.add_argument("--root", type=Path, default=DEFAULT_REALCAM, help="realcam frames")
+    parser.add_argument("--cornell", type=Path, default=DEFAULT_CORNELL,
+                        help="Cornell images with cpos rectangles ('' to skip)")
+    parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
+                        help="contact sheet PNG to write")
+    parser.add_argument("--sheet-size", choices=SIZES, default="auto", help="which size the sheet shows")
+    parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (0 = one per core)")
+    args = parser.parse_args(argv)
+
+    runner = GraspRunner(args.model, threads=args.threads)
+    runner.warm_up()
+    gripper = Gripper()
+    frames = read_frames(args.root)
+    realcam = run_realcam(runner, frames, gripper)
+    print(f"## Real camera frames ({len(frames)}, {args.root}), model {args.model}\n")
+    print(realcam_table(realcam))
+    args.sheet.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_size), cv2.COLOR_RGB2BGR))
+    print(f"\ncontact sheet: {args.sheet}")
+    if str(args.cornell):
+        print(f"\n## Cornell ({args.cornell}), top-1 rectangle metric\n")
+        print(cornell_table(run_cornell(runner, args.cornell, gripper)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""grasp.checks on made-up depth: a table (flat or tilted) with boxes, holes, the gripper model."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from grasp.camera import Intrinsics
+from grasp.checks import (GRIPPER_LIMITS, Gripper, check_grasp, finger_footprints, fit_support, rank_grasps)
+from grasp.rectangle import Grasp
+
+K = Intrinsics(600.0, 600.0, 320.0, 240.0)
+SHAPE = (480, 640)
+GRIPPER = Gripper()
+
+
+def table_depth(tilt_deg: float = 0.0, distance: float = 0.8) -> np.ndarray:
+    """z-depth of a plane ``distance`` from the camera, its normal tilted by ``tilt_deg`` about the x axis."""
+    tilt = math.radians(tilt_deg)
+    normal = np.array([0.0, math.sin(tilt), math.cos(tilt)])
+    rows, cols = np.mgrid[:SHAPE[0], :SHAPE[1]]
+    rays = np.stack([(cols - K.cx) / K.fx, (rows - K.cy) / K.fy, np.ones(SHAPE)], axis=-1)
+    return (distance / (rays @ normal)).astype(np.float32)
+
+
+def add_box(depth: np.ndarray, x0: int, y0: int, x1: int, y1: int, height: float) -> None:
+    """A box whose top stands ``height`` above the table along the optical axis."""
+    depth[y0:y1, x0:x1] -= height
+
+
+def grasp_px(x, y, angle_deg, opening_m, depth_m) -> Grasp:
+    """A grasp whose opening is ``opening_m`` at ``depth_m`` (pixels through K)."""
+    length = opening_m * K.fx / depth_m
+    return Grasp(x, y, math.radians(angle_deg), length, length / 2, quality=0.9)
+
+
+# ----------------------------------------------------------------- the gripper
+def test_gripper_defaults_are_a_2f85_class_gripper():
+    assert (GRIPPER.max_opening, GRIPPER.finger_width, GRIPPER.finger_thickness, GRIPPER.finger_depth) == \
+        (0.085, 0.022, 0.01, 0.02)
+
+
+@pytest.mark.parametrize("name", list(GRIPPER_LIMITS))
+@pytest.mark.parametrize("value", [0.0, -0.01, math.nan, math.inf, 5.0, "wide", None])
+def test_gripper_refuses_bad_dimensions_by_name(name, value):
+    with pytest.raises(ValueError, match=f"gripper {name} must be"):
+        Gripper(**{name: value})
+
+
+def test_gripper_accepts_its_upper_bound():
+    assert Gripper(max_opening=GRIPPER_LIMITS["max_opening"][1]).max_opening == 0.5
+
+
+# ----------------------------------------------------------------- the support plane
+@pytest.mark.parametrize("tilt", [0.0, 25.0, -35.0])
+def test_support_plane_is_the_table_through_clutter_and_holes(tilt):
+    depth = table_depth(tilt)
+    rng = np.random.default_rng(3)
+    for _ in range(12):  # objects on about a third of the pixels
+        x, y = int(rng.integers(0, 560)), int(rng.integers(0, 400))
+        add_box(depth, x, y, x + 80, y + 60, float(rng.uniform(0.02, 0.15)))
+    depth[rng.random(SHAPE) < 0.2] = 0.0                       # sensor dropouts
+    depth[100:140, 300:420] = np.nan
+    depth += rng.normal(0, 0.002, SHAPE).astype(np.float32) * (depth > 0)
+    plane = fit_support(depth)
+    assert plane is not None
+    normal, distance = plane.in_camera(K)
+    expected = -np.array([0.0, math.sin(math.radians(tilt)), math.cos(math.radians(tilt))])
+    assert math.degrees(math.acos(min(1.0, float(normal @ expected)))) < 1.0
+    assert distance == pytest.approx(0.8, abs=0.005)
+    table = table_depth(tilt)
+    assert np.abs(plane.depth_at(*np.meshgrid(np.arange(640), np.arange(480))) - table).max() < 0.005
+
+
+def test_no_support_without_enough_valid_depth():
+    depth = np.zeros(SHAPE, np.float32)
+    depth[:3, :3] = 0.8
+    assert fit_support(depth) is None
+
+
+def test_support_is_fitted_inside_the_bounds_only():
+    depth = table_depth()
+    add_box(depth, 0, 0, 320, 480, 0.1)   # the left half is a big box top
+    left = fit_support(depth, (0, 0, 300, 480))
+    right = fit_support(depth, (340, 0, 300, 480))
+    assert left.depth_at(100, 240) == pytest.approx(0.7, abs=1e-3)
+    assert right.depth_at(100, 240) == pytest.approx(0.8, abs=1e-3)
+
+
+# ----------------------------------------------------------------- one grasp
+def boxes(tilt: float, neighbour_height: float = 0.08) -> np.ndarray:
+    """A 6 cm tall box at x 300-340, y 220-260 (40 px, about 5 cm at 0.74 m) and a neighbour 10 px
+    to its right (x 350-390, y 200-280) on a table tilted by ``tilt`` degrees."""
+    depth = table_depth(tilt)
+    add_box(depth, 300, 220, 340, 260, 0.06)
+    add_box(depth, 350, 200, 390, 280, neighbour_height)
+    return depth
+
+
+@pytest.fixture(params=[0.0, 30.0], ids=["flat", "tilted"])
+def tilt(request):
+    return request.param
+
+
+@pytest.fixture
+def box_scene(tilt):
+    return boxes(tilt)
+
+
+def box_top(depth: np.ndarray) -> float:
+    return float(depth[240, 320])
+
+
+def test_a_grasp_across_the_box_passes_every_check(box_scene):
+    z = box_top(box_scene)
+    across = grasp_px(320, 240, 90, 56 * z / K.fx, z)  # opening along the rows, fingers on the table
+    checks = check_grasp(across, box_scene, GRIPPER, fit_support(box_scene), K)
+    assert checks.as_dict() == {"support": True, "on_object": True, "opening": True, "fingers_clear": True,
+                                "in_image": True}
+    assert checks.passed
+
+
+def test_finger_on_the_neighbouring_box_is_rejected_the_one_beside_passes(box_scene, tilt):
+    plane = fit_support(box_scene)
+    z = box_top(box_scene)
+    towards_neighbour = grasp_px(320, 240, 0, 56 * z / K.fx, z)  # opening along x: right finger at x ~ 352
+    fingers = finger_footprints(towards_neighbour, GRIPPER, K.fx / z)
+    assert 350 <= fingers.centres[1][0] <= 390
+    blocked = check_grasp(towards_neighbour, box_scene, GRIPPER, plane, K)
+    assert blocked.on_object and blocked.opening and blocked.fingers_clear is False and not blocked.passed
+    beside = grasp_px(320, 240, 90, 56 * z / K.fx, z)
+    assert check_grasp(beside, box_scene, GRIPPER, plane, K).passed
+    # The same neighbour, lower than the fingertips need to reach, is no obstacle.
+    low_neighbour = boxes(tilt, neighbour_height=0.03)
+    assert check_grasp(towards_neighbour, low_neighbour, GRIPPER, fit_support(low_neighbour), K).fingers_clear
+
+
+def test_fingers_landing_on_the_object_itself_are_rejected(box_scene):
+    z = box_top(box_scene)
+    narrow = grasp_px(320, 240, 0, 20 * z / K.fx, z)  # narrower than the 40 px box
+    checks = check_grasp(narrow, box_scene, GRIPPER, fit_support(box_scene), K)
+    assert checks.on_object and checks.fingers_clear is False
+
+
+def test_a_grasp_on_the_bare_table_is_not_on_an_object(box_scene):
+    z = float(box_scene[400, 100])
+    checks = check_grasp(grasp_px(100, 400, 0, 0.05, z), box_scene, GRIPPER, fit_support(box_scene), K)
+    assert checks.support and checks.on_object is False and not checks.passed
+
+
+def test_a_low_object_is_graspable_down_to_the_table():
+    depth = table_depth()
+    add_box(depth, 300, 220, 340, 260, 0.008)  # 8 mm: lower than finger_depth
+    z = float(depth[240, 320])
+    checks = check_grasp(grasp_px(320, 240, 0, 60 * z / K.fx, z), depth, GRIPPER, fit_support(depth), K)
+    assert checks.on_object and checks.fingers_clear
+
+
+def test_opening_is_checked_in_metres_with_intrinsics_only(box_scene):
+    plane = fit_support(box_scene)
+    z = box_top(box_scene)
+    too_wide = grasp_px(320, 240, 90, 0.1, z)
+    assert check_grasp(too_wide, box_scene, GRIPPER, plane, K).opening is False
+    assert check_grasp(too_wide, box_scene, Gripper(max_opening=0.12), plane, K).opening is True
+    assert check_grasp(too_wide, box_scene, GRIPPER, plane).opening is None
+
+
+def test_pixel_space_checks_without_intrinsics(box_scene):
+    plane = fit_support(box_scene)
+    beside = Grasp(320, 240, math.radians(90), 100, 30)
+    towards_neighbour = Grasp(320, 240, 0.0, 60, 30)
+    assert check_grasp(beside, box_scene, GRIPPER, plane).passed
+    assert check_grasp(towards_neighbour, box_scene, GRIPPER, plane).fingers_clear is False
+
+
+def test_holes_under_a_finger(box_scene):
+    plane = fit_support(box_scene)
+    z = box_top(box_scene)
+    beside = grasp_px(320, 240, 90, 56 * z / K.fx, z)
+    fingers = finger_footprints(beside, GRIPPER, K.fx / z)
+    fx, fy = (int(round(v)) for v in fingers.centres[0])
+    holed = box_scene.copy()
+    holed[fy - 30:fy + 30, fx - 30:fx] = np.nan  # half the footprint: the valid half decides
+    assert check_grasp(beside, holed, GRIPPER, plane, K).fingers_clear is True
+    holed[fy - 30:fy + 30, fx - 30:fx + 30] = 0.0  # all of it: nothing shows the finger can go down
+    assert check_grasp(beside, holed, GRIPPER, plane, K).fingers_clear is False
+    centre_holed = box_scene.copy()
+    centre_holed[225:256, 305:336] = 0.0  # no depth near the centre: the top is unknown
+    checks = check_grasp(beside, centre_holed, GRIPPER, plane, K)
+    assert (checks.on_object, checks.opening, checks.fingers_clear) == (False, False, False)
+
+
+def test_in_image_covers_the_fingers_and_the_bounds(box_scene):
+    plane = fit_support(box_scene)
+    # 60 px opening along x centred 40 px from the left border: the rectangle fits, the finger does not.
+    near_border = Grasp(40, 240, 0.0, 60, 30)
+    assert near_border.corners()[:, 0].min() >= 0
+    assert check_grasp(near_border, box_scene, GRIPPER, plane).in_image is False
+    assert check_grasp(Grasp(80, 240, 0.0, 60, 30), box_scene, GRIPPER, plane).in_image is True
+    inside_roi = Grasp(320, 240, math.radians(90), 100, 30)
+    assert check_grasp(inside_roi, box_scene, GRIPPER, plane, bounds=(250, 150, 150, 200)).in_image is True
+    assert check_grasp(inside_roi, box_scene, GRIPPER, plane, bounds=(250, 200, 150, 150)).in_image is False
+
+
+# ----------------------------------------------------------------- ranking
+def test_rank_puts_passing_grasps_first_each_group_by_quality(box_scene):
+    good_low = Grasp(320, 240, math.radians(90), 100, 30, quality=0.4)
+    good_high = Grasp(320, 240, math.radians(89), 100, 30, quality=0.6)
+    blocked = Grasp(320, 240, 0.0, 60, 30, quality=0.95)
+    table = Grasp(100, 400, 0.0, 40, 20, quality=0.8)
+    ranked = rank_grasps([good_low, blocked, table, good_high], box_scene, GRIPPER)
+    assert [c.grasp for c in ranked] == [good_high, good_low, blocked, table]
+    assert [c.checks.passed for c in ranked] == [True, True, False, False]
+    assert ranked[2].checks.fingers_clear is False and ranked[3].checks.on_object is False
