@@ -1,0 +1,163 @@
+"""POST /grasp with the depth checks: the re-ranking, the parameters and their errors, size=auto,
+and no grasp centre on the image border or the padding. The controlled model (tests/test_service_support.py)
+puts a Q blob on every bright disc, opening 30 network pixels at 30 degrees."""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.runner import GraspRunner
+from service.settings import Settings
+from tests.test_service_support import controlled_model_path, depth_png, png
+
+FULL = "0,0,640,480"   # with size 640: one network pixel per image pixel
+TABLE, DISC_TOP = 0.8, 0.75
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    path = controlled_model_path(tmp_path_factory.mktemp("checks-model"))
+    runner = GraspRunner(path, threads=1)
+    runner.warm_up()
+    with TestClient(create_app(Settings(model_path=path), runner=runner)) as test_client:
+        yield test_client
+
+
+def scene(discs, boxes=()):
+    """Dark table at 0.8 m; bright discs ``(x, y, red)`` of radius 9 with their top at 0.75 m;
+    dark boxes ``(x0, y0, x1, y1, top)`` the model does not see."""
+    rgb = np.full((480, 640, 3), 30, np.uint8)
+    depth = np.full((480, 640), TABLE, np.float32)
+    for x, y, red in discs:
+        cv2.circle(rgb, (x, y), 9, (red, red, red), -1)
+        cv2.circle(depth, (x, y), 9, DISC_TOP, -1)
+    for x0, y0, x1, y1, top in boxes:
+        depth[y0:y1, x0:x1] = top
+    return rgb, depth
+
+
+def post(client, rgb, depth, **params):
+    return client.post("/grasp", params={"maps": "none", **params},
+                       files={"rgb": ("rgb", png(rgb)), "depth": ("depth", depth_png(depth))})
+
+
+def assert_parameter_error(response, *words):
+    assert response.status_code == 422, response.text
+    body = response.json()
+    assert body["error"] == "invalid_parameter"
+    for word in words:
+        assert word in body["detail"], body
+
+
+def finger_end(x, y, reach=18):
+    """Where the controlled model's right finger lands: along (cos 30, -sin 30) from the centre."""
+    return round(x + reach * math.cos(math.radians(30))), round(y - reach * math.sin(math.radians(30)))
+
+
+@pytest.fixture(scope="module")
+def blocked_scene():
+    """Disc A (brighter, higher Q) with a tall dark box where its right finger lands; disc B clear."""
+    fx, fy = finger_end(200, 240)
+    return scene([(200, 240, 150), (440, 240, 120)], boxes=[(fx - 6, fy - 10, fx + 10, fy + 10, 0.70)])
+
+
+def test_the_checks_put_the_sound_grasp_first(client, blocked_scene):
+    rgb, depth = blocked_scene
+    plain = post(client, rgb, depth, roi=FULL, size=640, top_k=2, checks="false").json()["grasps"]
+    assert [round(g["x"]) for g in plain] == [200, 440]
+    assert plain[0]["quality"] > plain[1]["quality"]
+    assert all(g["checks"] is None and g["checked_ok"] is None for g in plain)
+
+    checked = post(client, rgb, depth, roi=FULL, size=640, top_k=2).json()["grasps"]
+    assert [round(g["x"]) for g in checked] == [440, 200]
+    assert checked[0]["checked_ok"] is True
+    assert checked[0]["checks"] == {"support": True, "on_object": True, "opening": None, "fingers_clear": True,
+                                    "in_image": True}
+    assert checked[1]["checked_ok"] is False and checked[1]["checks"]["fingers_clear"] is False
+    # top_k 1 still chooses among all the candidates.
+    assert round(post(client, rgb, depth, roi=FULL, size=640).json()["grasps"][0]["x"]) == 440
+
+
+def test_the_json_body_takes_the_same_parameters(client, blocked_scene):
+    import base64
+
+    rgb, depth = blocked_scene
+    body = {"rgb": base64.b64encode(png(rgb)).decode(), "depth": base64.b64encode(depth_png(depth)).decode(),
+            "roi": [0, 0, 640, 480], "size": 640, "maps": "none", "checks": False}
+    assert round(client.post("/grasp", json=body).json()["grasps"][0]["x"]) == 200
+    assert_parameter_error(client.post("/grasp", json=body | {"gripper_finger_depth": -1}), "gripper_finger_depth")
+
+
+def test_gripper_overrides_change_the_verdict(client):
+    fx, fy = finger_end(300, 240)
+    # A box 1.5 cm under the disc's top: in the way of 2 cm deep fingers, not of 1 cm deep ones.
+    rgb, depth = scene([(300, 240, 150)], boxes=[(fx - 6, fy - 10, fx + 10, fy + 10, DISC_TOP + 0.015)])
+    intrinsics = {"fx": 600, "fy": 600, "cx": 320, "cy": 240}
+    default = post(client, rgb, depth, roi=FULL, size=640, **intrinsics).json()["grasps"][0]
+    assert default["checks"]["fingers_clear"] is False
+    shallow = post(client, rgb, depth, roi=FULL, size=640, gripper_finger_depth=0.01, **intrinsics).json()
+    assert shallow["grasps"][0]["checks"]["fingers_clear"] is True
+    # The opening is 30 px at 0.75 m and fx 600: 3.75 cm.
+    assert default["checks"]["opening"] is True
+    small = post(client, rgb, depth, roi=FULL, size=640, gripper_max_opening=0.03, **intrinsics).json()
+    assert small["grasps"][0]["checks"]["opening"] is False
+
+
+@pytest.mark.parametrize("name", ["gripper_max_opening", "gripper_finger_width", "gripper_finger_depth"])
+@pytest.mark.parametrize("value", ["0", "-0.02", "nan", "inf", "7", "wide"])
+def test_bad_gripper_values_are_a_clear_422(client, blocked_scene, name, value):
+    assert_parameter_error(post(client, *blocked_scene, **{name: value}), name)
+
+
+def test_bad_checks_flag_and_size_auto_without_intrinsics(client, blocked_scene):
+    assert_parameter_error(post(client, *blocked_scene, checks="maybe"), "checks")
+    assert_parameter_error(post(client, *blocked_scene, size="auto"), "size=auto needs the camera intrinsics")
+    assert_parameter_error(post(client, *blocked_scene, size="big"), "size")
+
+
+def test_size_auto_gives_the_training_pixels_per_metre(client, blocked_scene):
+    # 640 px wide ROI, median depth 0.8 m, fx 600: 0.8 / 600 m per pixel * 640 px * 500 px/m = 427 -> 416.
+    result = post(client, *blocked_scene, roi=FULL, size="auto", fx=600, fy=600, cx=320, cy=240).json()
+    assert result["size"] == 416
+    assert post(client, *blocked_scene, roi=FULL, size="auto", fx=6, fy=6, cx=320, cy=240).json()["size"] == 2048
+    assert post(client, *blocked_scene, roi=FULL, size=320).json()["size"] == 320
+
+
+@pytest.mark.parametrize("checks", ["true", "false"])
+def test_no_grasp_on_the_image_border(client, checks):
+    # A disc cut by the left border and one in the middle.
+    rgb, depth = scene([(3, 240, 200), (320, 240, 150)])
+    grasps = post(client, rgb, depth, roi=FULL, size=640, top_k=5, checks=checks).json()["grasps"]
+    assert [round(g["x"]) for g in grasps] == [320]
+    # Without the border at the ROI's edge (an interior ROI, no padding at size 320 x 224) it is found.
+    rgb, depth = scene([(100, 240, 200)])
+    found = post(client, rgb, depth, roi="96,128,320,224", size=320, top_k=5, checks=checks).json()["grasps"]
+    assert [round(g["x"]) for g in found] == [100]
+    if checks == "true":
+        assert found[0]["checks"]["in_image"] is False  # its finger reaches beyond the ROI
+
+
+def test_no_grasp_on_the_padding(client):
+    # ROI 200 x 150 at size 224: maps 168 x 224, padded to 192 rows; a disc mostly below the ROI's
+    # bottom edge (y 330), its visible sliver in the 8 network pixel (7 image pixel) band.
+    rgb, depth = scene([(300, 334, 200), (300, 260, 150)])
+    params = {"roi": "200,180,200,150", "top_k": 5, "checks": "false"}
+    grasps = post(client, rgb, depth, size=224, **params).json()["grasps"]
+    assert [(round(g["x"]), round(g["y"])) for g in grasps] == [(300, 260)]
+    # At size 256 the ROI gives 192 rows: no padding, the edge is inside the image, the sliver counts.
+    grasps = post(client, rgb, depth, size=256, **params).json()["grasps"]
+    assert sorted(round(g["y"]) for g in grasps) == [260, 328]
+
+
+def test_gripper_settings_from_the_environment():
+    settings = Settings.from_env({"CFFGN_GRIPPER_MAX_OPENING": "0.14", "CFFGN_GRIPPER_FINGER_DEPTH": "0.03"})
+    assert (settings.gripper.max_opening, settings.gripper.finger_depth, settings.gripper.finger_width) == \
+        (0.14, 0.03, 0.022)
+    for bad in ("0", "-1", "nan", "2", "wide"):
+        with pytest.raises(ValueError, match="CFFGN_GRIPPER_FINGER_WIDTH"):
+            Settings.from_env({"CFFGN_GRIPPER_FINGER_WIDTH": bad})
