@@ -18,7 +18,7 @@ def test_flattening_removes_a_plane_and_keeps_what_stands_on_it():
     x[0] = 0.01 * rows - 0.004 * cols
     x[0, 10:14, 20:24] += 0.05  # a box on the tilted table
     flat = _flattened(x)[0]
-    assert abs(x[0, 0, 0] - x[0, 31, 47]) > 0.4 and abs(flat[0, 0] - flat[31, 47]) < 5e-3  # the tilt is gone
+    assert abs(x[0, 0, 0] - x[0, 31, 47]) > 0.1 and abs(flat[0, 0] - flat[31, 47]) < 5e-3  # the tilt is gone
     assert flat[12, 22] - flat[0, 0] == pytest.approx(0.05, abs=2e-3)  # the box is still 5 cm high
 
 
