@@ -65,7 +65,7 @@ SET     ?=
 SCENES  ?= 4000
 SEED    ?= 1
 
-.PHONY: train evaluate ablation synthetic train-shipped
+.PHONY: train evaluate ablation synthetic train-shipped finetune
 
 # One model per test fold (5-fold tables); SET="epochs=50 data.0.root=/data/cornell" overrides the config.
 train: $(DEV_STAMP)
@@ -88,6 +88,13 @@ synthetic: $(DEV_STAMP)
 
 train-shipped: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config training/configs/synthetic.toml $(foreach s,$(SET),--set $(s))
+
+# The shipped model fine-tuned on your own labelled images (ROOT: a Cornell-format folder) for a few
+# CPU epochs: runs/finetune/best.pt, not the shipped model. SET="epochs=6 lr=1e-4" overrides the config.
+finetune: $(DEV_STAMP)
+	@if [ "$(origin ROOT)" = file ]; then echo "error: make finetune needs ROOT=DIR (a Cornell-format folder)" >&2; exit 2; fi
+	$(BIN)/python -m training.train --config training/configs/finetune.toml --set data.0.root=$(ROOT) \
+		$(foreach s,$(SET),--set $(s))
 
 # ----------------------------------------------------------------- benchmarks, reliability, the page's browser (issue 6)
 .PHONY: bench bench-quick reliability browser
