@@ -32,3 +32,22 @@ def test_without_object_ids_there_is_no_bootstrap():
     summary = accuracy_summary([True, False, True], [None, None, None])
     assert summary["bootstrap"] is None and summary["objects"] is None
     assert summary["correct"] == 2 and summary["n"] == 3
+
+
+def test_a_paired_difference_counts_what_changed_and_resamples_objects_together():
+    from training.intervals import paired_difference
+
+    objects = [f"o{i // 2}" for i in range(8)]
+    before = [True, False, True, False, True, True, False, False]
+    after = [True, True, True, True, True, False, False, False]  # fixes 2, breaks 1
+    paired = paired_difference(before, after, objects)
+    assert paired["fixed"] == 2 and paired["broken"] == 1 and paired["difference"] == 1 / 8
+    low, high = paired["bootstrap"]
+    assert low < 1 / 8 < high
+    # The same change in every object: no spread whichever objects are drawn.
+    same = paired_difference([False, True] * 4, [True, True] * 4, objects)
+    assert same["bootstrap"] == [0.5, 0.5]
+    # Image order does not move the interval.
+    order = [5, 2, 7, 0, 3, 6, 1, 4]
+    shuffled = paired_difference([before[i] for i in order], [after[i] for i in order], [objects[i] for i in order])
+    assert shuffled["bootstrap"] == paired["bootstrap"]

@@ -30,6 +30,9 @@ def test_a_candidate_best_on_every_object_is_chosen_without_optimism(tmp_path, c
     assert result["in_sample"]["accuracy"] == 0.75
     assert set(result["chosen_per_held_out_object"].values()) == {strong}
     assert result["leave_one_object_out"]["accuracy"] == 0.75 and result["optimism"] == 0
+    # Paired against the first listed: strong fixes 4 of weak's misses and breaks none.
+    assert result["candidates"][0]["vs_first"] is None
+    assert result["candidates"][1]["vs_first"]["fixed"] == 4 and result["candidates"][1]["vs_first"]["broken"] == 0
 
 
 def test_candidates_best_only_by_chance_on_one_object_are_flattered(tmp_path, capsys):

@@ -36,18 +36,41 @@ def per_cluster_counts(correct: Sequence[bool], clusters: Sequence[str]) -> dict
     return {k: (v[0], v[1]) for k, v in counts.items()}
 
 
+def _bootstrap_ratio(sums: dict[str, tuple[float, int]], resamples: int, seed: int) -> tuple[float, float]:
+    """Percentile interval of sum(value) / sum(n) over draws of whole clusters with replacement.
+
+    Clusters are taken in sorted order, so the same data gives the same interval in any image order.
+    """
+    if not sums:
+        return 0.0, 1.0
+    table = np.array([sums[k] for k in sorted(sums)], dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    m = len(table)
+    draws = rng.multinomial(m, np.full(m, 1.0 / m), size=resamples).astype(np.float64)
+    low, high = np.percentile((draws @ table[:, 0]) / (draws @ table[:, 1]), [2.5, 97.5])
+    return float(low), float(high)
+
+
 def cluster_bootstrap_interval(correct: Sequence[bool], clusters: Sequence[str],
                                resamples: int = RESAMPLES, seed: int = 0) -> tuple[float, float]:
     """Percentile interval of the pooled accuracy over ``resamples`` draws of whole clusters."""
-    counts = np.array(list(per_cluster_counts(correct, clusters).values()), dtype=np.float64)
-    if len(counts) == 0:
-        return 0.0, 1.0
-    rng = np.random.default_rng(seed)
-    m = len(counts)
-    draws = rng.multinomial(m, np.full(m, 1.0 / m), size=resamples).astype(np.float64)
-    accuracy = (draws @ counts[:, 0]) / (draws @ counts[:, 1])
-    low, high = np.percentile(accuracy, [2.5, 97.5])
-    return float(low), float(high)
+    return _bootstrap_ratio(per_cluster_counts(correct, clusters), resamples, seed)
+
+
+def paired_difference(before: Sequence[bool], after: Sequence[bool], clusters: Sequence[str],
+                      resamples: int = RESAMPLES, seed: int = 0) -> dict:
+    """Accuracy of ``after`` minus ``before`` on the same images: the images it fixes and breaks, and
+    a by-cluster bootstrap interval of the difference (paired: both are resampled together)."""
+    sums: dict[str, list[int]] = {}
+    for a, b, cluster in zip(before, after, clusters, strict=True):
+        s = sums.setdefault(cluster, [0, 0])
+        s[0] += int(bool(b)) - int(bool(a))
+        s[1] += 1
+    n = len(clusters)
+    return {"difference": sum(v[0] for v in sums.values()) / n if n else 0.0,
+            "fixed": sum(bool(b) and not a for a, b in zip(before, after)),
+            "broken": sum(bool(a) and not b for a, b in zip(before, after)),
+            "bootstrap": list(_bootstrap_ratio({k: tuple(v) for k, v in sums.items()}, resamples, seed))}
 
 
 def accuracy_summary(correct: Sequence[bool], clusters: Sequence[str | None] | None = None) -> dict:

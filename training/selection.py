@@ -5,9 +5,10 @@
 Each report (`python -m training.evaluate ... --report DIR` writes DIR/report.json, `--json`
 prints the same) is one candidate: a checkpoint, a recipe or a decoding option, scored on the same
 images with object ids (a z.txt in the data or `--objects FILE`). Printed: each candidate's
-accuracy with its 95 % intervals, the one chosen (the best; ties go to the first listed), its
-in-sample accuracy, and a leave-one-object-out estimate of the accuracy of the selection
-procedure itself: for each object, the best candidate on the other objects is chosen and scored on
+accuracy with its 95 % intervals and its paired difference from the first listed (the images it
+fixes and breaks, a by-object bootstrap interval), the one chosen (the best; ties go to the first
+listed), its in-sample accuracy, and a leave-one-object-out estimate of the accuracy of the
+selection procedure itself: for each object, the best candidate on the other objects is chosen and scored on
 that object's images; the held-out scores are pooled over all images. The chosen candidate's
 in-sample accuracy minus that estimate is the optimism: how much choosing on these images
 flatters the figure.
@@ -21,7 +22,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from training.intervals import accuracy_summary, format_summary
+from training.intervals import accuracy_summary, format_summary, paired_difference
 
 METRICS = ("top1", "top5")
 
@@ -107,7 +108,9 @@ def selection(candidates: list[Candidate]) -> dict:
     return {
         "images": len(objects),
         "objects": len(set(objects)),
-        "candidates": [{"label": c.label, **accuracy_summary(c.correct, objects)} for c in candidates],
+        "candidates": [{"label": c.label, **accuracy_summary(c.correct, objects),
+                        "vs_first": paired_difference(candidates[0].correct, c.correct, objects) if k else None}
+                       for k, c in enumerate(candidates)],
         "chosen": candidates[chosen].label,
         "in_sample": in_sample,
         "leave_one_object_out": estimate,
@@ -120,7 +123,7 @@ def text(result: dict, metric: str) -> str:
     lines = [f"{len(result['candidates'])} candidates on the same {result['images']} images of "
              f"{result['objects']} objects ({metric}, 95 % intervals):"]
     width = max(len(c["label"]) for c in result["candidates"])
-    lines += [f"  {c['label']:<{width}}  {format_summary(c)}" for c in result["candidates"]]
+    lines += [f"  {c['label']:<{width}}  {format_summary(c)}{_versus(c['vs_first'])}" for c in result["candidates"]]
     picks = Counter(result["chosen_per_held_out_object"].values())
     lines += [f"chosen: {result['chosen']}",
               f"  in-sample:                 {format_summary(result['in_sample'])}",
@@ -128,6 +131,14 @@ def text(result: dict, metric: str) -> str:
               f"  optimism (in-sample minus leave-one-object-out): {100 * result['optimism']:+.1f} points",
               "  chosen with each object held out: " + ", ".join(f"{label} x{n}" for label, n in picks.most_common())]
     return "\n".join(lines) + "\n"
+
+
+def _versus(paired: dict | None) -> str:
+    if paired is None:
+        return ""
+    low, high = paired["bootstrap"]
+    return (f"; vs the first {100 * paired['difference']:+.1f} points (fixes {paired['fixed']}, breaks "
+            f"{paired['broken']}; by object {100 * low:+.1f} to {100 * high:+.1f})")
 
 
 def main(argv: list[str] | None = None) -> int:
