@@ -40,7 +40,7 @@ from grasp.imageio import read_depth
 from grasp.metric import grasp_success
 from grasp.rectangle import Grasp
 from service.overlay import draw_grasps
-from service.pipeline import predict_checked
+from service.pipeline import CHECK_CANDIDATES, predict_checked
 from service.runner import GraspRunner
 from service.schemas import GraspOptions
 from service.settings import DEFAULT_MODEL
@@ -48,7 +48,7 @@ from service.settings import DEFAULT_MODEL
 DEFAULT_REALCAM = Path("/work/shared/data/realcam")
 DEFAULT_CORNELL = Path("/work/shared/data/cornell-dev/01")
 SIZES = ("fixed", "auto")
-TILE = (320, 240)  # contact sheet tile, width x height
+TILE = (200, 150)  # contact sheet tile, width x height (a sheet of about 2 MB)
 SHEET_COLUMNS = 4  # frames per row (each frame: checks off | checks on)
 Z_95 = 1.959964
 
@@ -121,9 +121,17 @@ def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: G
     return (result.grasps[0][0] if result.grasps else None), result.size
 
 
-def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper) -> dict:
-    """``{(size, checks): [(grasp, verdict, network size) per frame]}``."""
-    results = {}
+def candidates_passing(runner: GraspRunner, frame: Frame, size: str, gripper: Gripper) -> int:
+    """How many of the checked candidates pass every check (0: the checks can only fall back on Q)."""
+    options = frame_options(frame, size, True).model_copy(update={"top_k": CHECK_CANDIDATES})
+    result = predict_checked(runner, frame.rgb, frame.depth, options, gripper)
+    return sum(checks.passed for _, checks in result.grasps)
+
+
+def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper) -> tuple[dict, dict]:
+    """``{(size, checks): [(grasp, verdict, network size) per frame]}`` and
+    ``{size: [candidates passing every check, per frame]}``."""
+    results, passing = {}, {}
     for size in SIZES:
         for checks in (False, True):
             rows = []
@@ -131,7 +139,8 @@ def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper) -> d
                 grasp, used = top_grasp(runner, frame.rgb, frame.depth, frame_options(frame, size, checks), gripper)
                 rows.append((grasp, judge(grasp, frame, gripper), used))
             results[size, checks] = rows
-    return results
+        passing[size] = [candidates_passing(runner, frame, size, gripper) for frame in frames]
+    return results, passing
 
 
 def cornell_roi(grasps, shape) -> str:
@@ -164,9 +173,10 @@ def fraction(successes: int, total: int) -> str:
     return f"{successes} / {total} | {100 * share:.1f} % | {100 * low:.1f}-{100 * high:.1f} %"
 
 
-def realcam_table(results: dict) -> str:
-    lines = ["| size | checks | sound top grasps | share | 95 % Wilson | centre on the mask (masked frames) |",
-             "| --- | --- | --- | --- | --- | --- |"]
+def realcam_table(results: dict, passing: dict) -> str:
+    lines = ["| size | checks | sound top grasps | share | 95 % Wilson | centre on the mask (masked frames) "
+             f"| frames where one of the {CHECK_CANDIDATES} candidates passes the checks |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for (size, checks), rows in results.items():
         sound = sum(v.sound for _, v, _ in rows)
         masked = [v for _, v, _ in rows if v.by_mask]
@@ -174,7 +184,7 @@ def realcam_table(results: dict) -> str:
         sizes = sorted({used for _, _, used in rows})
         label = f"{size} ({', '.join(map(str, sizes))})"
         lines.append(f"| {label} | {'on' if checks else 'off'} | {fraction(sound, len(rows))} | "
-                     f"{on_mask} / {len(masked)} |")
+                     f"{on_mask} / {len(masked)} | {sum(n > 0 for n in passing[size])} / {len(rows)} |")
     return "\n".join(lines)
 
 
@@ -190,9 +200,11 @@ def _tile(frame: Frame, grasp: Grasp | None, verdict: Verdict, title: str) -> np
     tile = cv2.resize(drawn, TILE, interpolation=cv2.INTER_AREA)
     colour = (60, 220, 60) if verdict.sound else (240, 60, 60)
     cv2.rectangle(tile, (0, 0), (TILE[0] - 1, TILE[1] - 1), colour, 3)
-    text = f"{frame.name} {title}: {'sound' if verdict.sound else 'not sound'}"
-    cv2.putText(tile, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(tile, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    for row, text in enumerate((frame.name.replace("single_object-", ""),
+                                f"{title}: {'sound' if verdict.sound else 'not sound'}")):
+        origin = (6, 14 + 13 * row)
+        cv2.putText(tile, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.36, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(tile, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.36, (255, 255, 255), 1, cv2.LINE_AA)
     return tile
 
 
@@ -209,7 +221,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="ONNX model (default: the shipped one)")
     parser.add_argument("--root", type=Path, default=DEFAULT_REALCAM, help="realcam frames")
-    parser.add_argument("--cornell", type=Path, default=DEFAULT_CORNELL,
+    parser.add_argument("--cornell", default=str(DEFAULT_CORNELL),
                         help="Cornell images with cpos rectangles ('' to skip)")
     parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
                         help="contact sheet PNG to write")
@@ -221,15 +233,15 @@ def main(argv=None) -> int:
     runner.warm_up()
     gripper = Gripper()
     frames = read_frames(args.root)
-    realcam = run_realcam(runner, frames, gripper)
+    realcam, passing = run_realcam(runner, frames, gripper)
     print(f"## Real camera frames ({len(frames)}, {args.root}), model {args.model}\n")
-    print(realcam_table(realcam))
+    print(realcam_table(realcam, passing))
     args.sheet.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_size), cv2.COLOR_RGB2BGR))
     print(f"\ncontact sheet: {args.sheet}")
-    if str(args.cornell):
+    if args.cornell:
         print(f"\n## Cornell ({args.cornell}), top-1 rectangle metric\n")
-        print(cornell_table(run_cornell(runner, args.cornell, gripper)))
+        print(cornell_table(run_cornell(runner, Path(args.cornell), gripper)))
     return 0
 
 

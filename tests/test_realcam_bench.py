@@ -1,0 +1,53 @@
+"""bench.realcam on a few real frames and the Cornell dev images (only where $CFFGN_SAMPLE_DATA is set).
+
+The bounds are loose versions of what the shipped model measured (docs/depth-checks.md): with the
+checks on, 4 of these 6 frames have a sound top grasp, 1 with them off; Cornell dev top-1 is 33 / 49
+with the checks on, 32 / 49 off.
+"""
+from __future__ import annotations
+
+import pytest
+
+from bench.realcam import read_frames, run_cornell, run_realcam, wilson_interval
+from grasp.checks import Gripper
+from service.runner import GraspRunner
+from service.settings import DEFAULT_MODEL
+
+FRAMES = ("gqcnn-single_object-primesense-0", "gqcnn-single_object-primesense-1", "ucn-000000", "ucn-000001",
+          "ucn-000002", "ucn-000003")
+
+
+def test_wilson_interval_matches_the_textbook_values():
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    low, high = wilson_interval(5, 19)
+    assert (round(low, 3), round(high, 3)) == (0.118, 0.488)
+    assert wilson_interval(19, 19)[1] == pytest.approx(1.0) and wilson_interval(0, 19)[0] == 0.0
+    assert wilson_interval(19, 19)[0] == pytest.approx(0.832, abs=1e-3)
+
+
+@pytest.fixture(scope="module")
+def runner():
+    if not DEFAULT_MODEL.is_file():
+        pytest.skip("the shipped model is not there")
+    loaded = GraspRunner(DEFAULT_MODEL, threads=1)
+    loaded.warm_up()
+    return loaded
+
+
+def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
+    frames = [f for f in read_frames(sample_data / "realcam") if f.name in FRAMES]
+    assert len(frames) == len(FRAMES)
+    results, passing = run_realcam(runner, frames, Gripper())
+    sound = {key: sum(verdict.sound for _, verdict, _ in rows) for key, rows in results.items()}
+    assert sound["fixed", True] >= 3 and sound["fixed", True] > sound["fixed", False], sound
+    assert sound["auto", True] >= 2, sound
+    # A sound top grasp with the checks on is one that passed them: a frame with no passing candidate has none.
+    for size in ("fixed", "auto"):
+        for (_, verdict, _), count in zip(results[size, True], passing[size]):
+            assert count > 0 or not verdict.sound
+
+
+def test_checks_keep_the_cornell_top1_accuracy(sample_data, runner):
+    results = run_cornell(runner, sample_data / "cornell-dev" / "01", Gripper())
+    assert len(results[True]) == len(results[False]) == 49
+    assert sum(results[True]) >= 27 and sum(results[True]) >= sum(results[False]) - 2, results
