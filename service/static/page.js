@@ -89,6 +89,13 @@ function cell(row, text) {
   row.appendChild(td);
 }
 
+// "pass", the failed checks' names, or "off" (checks=false); checks not run (null) are not listed.
+function checkSummary(g) {
+  if (!g.checks) return "off";
+  const failed = Object.entries(g.checks).filter(([, ok]) => ok === false).map(([name]) => name);
+  return failed.length ? failed.join(", ").replaceAll("_", " ") : "pass";
+}
+
 function showGrasps(grasps) {
   const body = $("grasps").querySelector("tbody");
   body.replaceChildren();
@@ -96,14 +103,14 @@ function showGrasps(grasps) {
     const row = body.insertRow();
     row.className = "empty";
     cell(row, "no grasp above the quality threshold");
-    row.firstChild.colSpan = 7;
+    row.firstChild.colSpan = 8;
     return;
   }
   grasps.forEach((g, i) => {
     const row = body.insertRow();
     row.className = "grasp";
     [i + 1, g.x.toFixed(1), g.y.toFixed(1), (g.angle * 180 / Math.PI).toFixed(1), g.length.toFixed(1),
-      g.width.toFixed(1), g.quality.toFixed(3)].forEach((v) => cell(row, v));
+      g.width.toFixed(1), g.quality.toFixed(3), checkSummary(g)].forEach((v) => cell(row, v));
   });
 }
 
