@@ -51,7 +51,7 @@ GRIPPER_LIMITS = {
     "finger_depth": (0.02, 0.2),      # how far below the object's top the fingertips must reach
 }
 
-PLANE_POINTS = 4000          # valid pixels (a random subsample) the support plane is fitted on
+PLANE_POINTS = 2000          # valid pixels (a random subsample) the support plane is fitted on
 PLANE_ITERATIONS = 256       # RANSAC hypotheses
 PLANE_TOLERANCE = 0.008      # metres of depth: an inlier of the support plane (sensor noise and flatness)
 PLANE_MIN_FRACTION = 0.15    # the plane must explain at least this share of the sampled pixels
@@ -144,6 +144,15 @@ def _depth_residuals(model: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.where(inverse > 0, residual, np.inf)
 
 
+def _inlier_counts(models: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """How many points each model has within ``PLANE_TOLERANCE`` of depth, compared in inverse depth
+    (``|z - 1/w| < t`` is ``1/(z + t) < w < 1/(z - t)``): no division per model and point."""
+    inverse = models @ np.column_stack([points[:, 0], points[:, 1], np.ones(len(points))]).T
+    low = 1.0 / (points[:, 2] + PLANE_TOLERANCE)
+    high = np.where(points[:, 2] > PLANE_TOLERANCE, 1.0 / np.maximum(points[:, 2] - PLANE_TOLERANCE, 1e-12), np.inf)
+    return ((inverse > low) & (inverse < high)).sum(axis=1)
+
+
 def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:
     """The dominant plane of the valid depth inside ``bounds`` (x, y, w, h; default the whole image).
 
@@ -166,7 +175,7 @@ def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> Suppo
     if not solvable.any():
         return None
     models = np.linalg.solve(systems[solvable], 1.0 / points[triples[solvable]][:, :, 2:])[:, :, 0]
-    counts = (_depth_residuals(models, points) < PLANE_TOLERANCE).sum(axis=1)
+    counts = _inlier_counts(models, points)
     model = models[int(np.argmax(counts))]
     for _ in range(2):
         inliers = _depth_residuals(model, points)[0] < PLANE_TOLERANCE
