@@ -30,6 +30,8 @@ def test_a_candidate_best_on_every_object_is_chosen_without_optimism(tmp_path, c
     assert result["in_sample"]["accuracy"] == 0.75
     assert set(result["chosen_per_held_out_object"].values()) == {strong}
     assert result["leave_one_object_out"]["accuracy"] == 0.75 and result["optimism"] == 0
+    # A choice that every resample makes too: nothing to correct but the resampling's own noise.
+    assert abs(result["bootstrap_optimism"]) < 0.01
     # Paired against the first listed: strong fixes 4 of weak's misses and breaks none.
     assert result["candidates"][0]["vs_first"] is None
     assert result["candidates"][1]["vs_first"]["fixed"] == 4 and result["candidates"][1]["vs_first"]["broken"] == 0
@@ -44,6 +46,8 @@ def test_candidates_best_only_by_chance_on_one_object_are_flattered(tmp_path, ca
     assert result["in_sample"]["accuracy"] == 0.25
     assert result["leave_one_object_out"]["accuracy"] == 0
     assert result["optimism"] == 0.25
+    # Each resample favours whichever object it drew most, and that object's candidate.
+    assert result["bootstrap_optimism"] > 0.2
     # Held out: object a -> lucky-1 (first of the three with 2/6), b, c, d -> lucky-0.
     assert result["chosen_per_held_out_object"] == {"a": reports[1], "b": reports[0], "c": reports[0],
                                                     "d": reports[0]}

@@ -11,7 +11,11 @@ listed), its in-sample accuracy, and a leave-one-object-out estimate of the accu
 selection procedure itself: for each object, the best candidate on the other objects is chosen and scored on
 that object's images; the held-out scores are pooled over all images. The chosen candidate's
 in-sample accuracy minus that estimate is the optimism: how much choosing on these images
-flatters the figure.
+flatters the figure. Where candidates are within an image or two of each other, the
+leave-one-object-out choice tends to be the one that loses the held-out object (their totals are
+nearly equal, so the best on the rest is the worst on it), and the estimate is pessimistic; a
+second estimate, the bootstrap optimism (objects resampled with replacement, the best chosen on
+each resample, its accuracy there minus its accuracy on all images, averaged), is printed beside.
 """
 from __future__ import annotations
 
@@ -22,9 +26,12 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from training.intervals import accuracy_summary, format_summary, paired_difference
 
 METRICS = ("top1", "top5")
+RESAMPLES = 2000
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,23 @@ def leave_one_object_out(candidates: list[Candidate]) -> tuple[list[bool], dict[
     return held_out, choices
 
 
+def bootstrap_optimism(candidates: list[Candidate], resamples: int = RESAMPLES, seed: int = 0) -> float:
+    """Mean over object resamples of (the best candidate's accuracy on the resample minus on all images)."""
+    objects = sorted(set(candidates[0].objects))
+    column = {o: j for j, o in enumerate(objects)}
+    correct = np.zeros((len(candidates), len(objects)))
+    for i, c in enumerate(candidates):
+        for ok, o in zip(c.correct, c.objects):
+            correct[i, column[o]] += ok
+    images = np.bincount([column[o] for o in candidates[0].objects], minlength=len(objects)).astype(np.float64)
+    draws = np.random.default_rng(seed).multinomial(len(objects), np.full(len(objects), 1 / len(objects)),
+                                                    size=resamples).astype(np.float64)
+    resampled = (draws @ correct.T) / (draws @ images)[:, None]  # resamples x candidates
+    chosen = resampled.argmax(axis=1)                             # ties: the first listed
+    overall = correct.sum(axis=1) / images.sum()
+    return float(np.mean(resampled[np.arange(resamples), chosen] - overall[chosen]))
+
+
 def selection(candidates: list[Candidate]) -> dict:
     candidates = aligned(candidates)
     objects = candidates[0].objects
@@ -116,6 +140,7 @@ def selection(candidates: list[Candidate]) -> dict:
         "leave_one_object_out": estimate,
         "chosen_per_held_out_object": {o: candidates[i].label for o, i in choices.items()},
         "optimism": in_sample["accuracy"] - estimate["accuracy"],
+        "bootstrap_optimism": bootstrap_optimism(candidates),
     }
 
 
@@ -129,6 +154,7 @@ def text(result: dict, metric: str) -> str:
               f"  in-sample:                 {format_summary(result['in_sample'])}",
               f"  leave-one-object-out:      {format_summary(result['leave_one_object_out'])}",
               f"  optimism (in-sample minus leave-one-object-out): {100 * result['optimism']:+.1f} points",
+              f"  bootstrap optimism (objects resampled): {100 * result['bootstrap_optimism']:+.1f} points",
               "  chosen with each object held out: " + ", ".join(f"{label} x{n}" for label, n in picks.most_common())]
     return "\n".join(lines) + "\n"
 
