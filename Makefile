@@ -71,10 +71,12 @@ SEED    ?= 1
 train: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config $(CONFIG) --all-folds $(foreach s,$(SET),--set $(s))
 
-# Per-fold accuracy (mean +- std) of the runs that `make train` wrote, with report.md/json and a figure.
+# Per-fold accuracy (mean +- std) of the runs that `make train` wrote, with report.md/json and a figure;
+# OBJECTS=FILE names each image's object (z.txt format) for the per-object table and intervals.
 evaluate: $(DEV_STAMP)
 	$(BIN)/python -m training.evaluate --weights $(or $(RUN),runs/cornell-$(SPLIT)) --dataset $(DATASET) \
-		--root $(ROOT) --split $(SPLIT) --report $(or $(RUN),runs/cornell-$(SPLIT))/report
+		--root $(ROOT) --split $(SPLIT) --report $(or $(RUN),runs/cornell-$(SPLIT))/report \
+		$(if $(OBJECTS),--objects $(OBJECTS))
 
 # The variants of Tables 3 and 4 under one budget.
 ablation: $(DEV_STAMP)
