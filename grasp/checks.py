@@ -61,6 +61,7 @@ OBJECT_MIN_HEIGHT = 0.005    # metres above the support for the centre to count 
 TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
 FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
 BLOCKED_FRACTION = 0.1       # a footprint is blocked when more of its valid pixels than this stand too high
+MAX_FOOTPRINT_PX = 1e6       # a finger footprint side, pixels, at most
 CHECK_NAMES = ("support", "on_object", "opening", "fingers_clear", "in_image")
 
 
@@ -132,8 +133,11 @@ def _valid_samples(depth: np.ndarray, bounds: tuple[int, int, int, int], rng) ->
 def _inverse_depth_fit(points: np.ndarray, weights: np.ndarray) -> np.ndarray | None:
     """Weighted least-squares ``(a, b, c)`` of ``1 / z = a u + b v + c``."""
     design = np.column_stack([points[:, 0], points[:, 1], np.ones(len(points))]) * weights[:, None]
-    solution, _, rank, _ = np.linalg.lstsq(design, weights / points[:, 2], rcond=None)
-    return solution if rank == 3 else None
+    try:
+        solution, _, rank, _ = np.linalg.lstsq(design, weights / points[:, 2], rcond=None)
+    except np.linalg.LinAlgError:  # absurd depths (~1e38 m) overflow the SVD
+        return None
+    return solution if rank == 3 and np.isfinite(solution).all() else None
 
 
 def _depth_residuals(model: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -238,7 +242,8 @@ def finger_footprints(grasp: Grasp, gripper: Gripper, pixels_per_metre: float | 
     else:
         width = gripper.finger_width * pixels_per_metre
         thickness = gripper.finger_thickness * pixels_per_metre
-    width, thickness = max(width, 1.0), max(thickness, 1.0)
+    # At least a pixel; at most far beyond any image (absurd intrinsics must not overflow the arithmetic).
+    width, thickness = (min(max(v, 1.0), MAX_FOOTPRINT_PX) for v in (width, thickness))
     reach = grasp.length / 2 + thickness / 2
     dx, dy = reach * math.cos(grasp.angle), -reach * math.sin(grasp.angle)
     return Fingers(((grasp.x - dx, grasp.y - dy), (grasp.x + dx, grasp.y + dy)), thickness, width)

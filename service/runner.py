@@ -115,7 +115,9 @@ def auto_size(roi: Roi, depth: np.ndarray, fx: float, largest: int) -> int:
         raise unprocessable("no_valid_depth", f"depth has no valid pixel (> 0 and finite) inside roi {roi.as_list()}")
     metres_per_pixel = float(np.median(valid)) / fx
     wanted = max(roi.w, roi.h) * metres_per_pixel * TRAINING_PIXELS_PER_METRE
-    return int(min(max(round(wanted / SIZE_MULTIPLE), 1) * SIZE_MULTIPLE, largest))
+    # Clamped before rounding: an absurd fx makes ``wanted`` 0 or infinite.
+    steps = min(max(wanted / SIZE_MULTIPLE, 1.0), largest // SIZE_MULTIPLE)
+    return int(round(steps)) * SIZE_MULTIPLE
 
 
 def edge_band(roi: Roi, image_shape: tuple[int, int], shape: tuple[int, int], padded_shape: tuple[int, int],

@@ -161,3 +161,20 @@ def test_gripper_settings_from_the_environment():
     for bad in ("0", "-1", "nan", "2", "wide"):
         with pytest.raises(ValueError, match="CFFGN_GRIPPER_FINGER_WIDTH"):
             Settings.from_env({"CFFGN_GRIPPER_FINGER_WIDTH": bad})
+
+
+@pytest.mark.parametrize("focal", [1e-300, 1e-6, 1e6, 1e300])
+def test_absurd_intrinsics_are_served_not_a_server_error(client, blocked_scene, focal):
+    intrinsics = {"fx": focal, "fy": focal, "cx": 320, "cy": 240}
+    for size in ("auto", 224):
+        response = post(client, *blocked_scene, roi=FULL, size=size, top_k=3, **intrinsics)
+        assert response.status_code == 200, response.text
+        assert all(isinstance(g["checked_ok"], bool) for g in response.json()["grasps"])
+
+
+def test_absurd_depths_are_served_not_a_server_error(client, blocked_scene):
+    rgb, depth = blocked_scene
+    huge = (depth * 1e37).astype(np.float32)
+    files = {"rgb": ("rgb", png(rgb)), "depth": ("depth.tiff", cv2.imencode(".tiff", huge)[1].tobytes())}
+    response = client.post("/grasp", params={"roi": FULL, "size": 640, "maps": "none"}, files=files)
+    assert response.status_code == 200, response.text
