@@ -52,6 +52,7 @@ GRIPPER_LIMITS = {
 }
 
 PLANE_POINTS = 2000          # valid pixels (a random subsample) the support plane is fitted on
+PLANE_DRAWS = 4 * PLANE_POINTS  # random pixel positions drawn to find them (holes are skipped)
 PLANE_ITERATIONS = 256       # RANSAC hypotheses
 PLANE_TOLERANCE = 0.008      # metres of depth: an inlier of the support plane (sensor noise and flatness)
 PLANE_MIN_FRACTION = 0.15    # the plane must explain at least this share of the sampled pixels
@@ -120,50 +121,82 @@ class SupportPlane:
 
 
 def _valid_samples(depth: np.ndarray, bounds: tuple[int, int, int, int], rng) -> np.ndarray:
-    """``(N, 3)`` of ``u, v, z`` for up to ``PLANE_POINTS`` random valid pixels inside ``bounds``."""
+    """``(N, 3)`` of ``u, v, z`` for up to ``PLANE_POINTS`` random valid pixels inside ``bounds``.
+
+    Random positions rather than a list of every valid pixel: a request's memory stays small
+    whatever the image size (fewer points where most of the region is holes)."""
     x, y, w, h = bounds
-    region = depth[y:y + h, x:x + w]
-    rows, cols = np.nonzero(~hole_mask(region))
-    if len(rows) > PLANE_POINTS:
-        keep = rng.choice(len(rows), PLANE_POINTS, replace=False)
-        rows, cols = rows[keep], cols[keep]
-    return np.stack([cols + x, rows + y, region[rows, cols]], axis=1).astype(np.float64)
+    count = min(w * h, PLANE_DRAWS)
+    rows = rng.integers(y, y + h, size=count)
+    cols = rng.integers(x, x + w, size=count)
+    z = depth[rows, cols].astype(np.float64)
+    valid = ~hole_mask(z)
+    rows, cols, z = rows[valid][:PLANE_POINTS], cols[valid][:PLANE_POINTS], z[valid][:PLANE_POINTS]
+    return np.stack([cols, rows, z], axis=1).astype(np.float64)
 
 
-def _inverse_depth_fit(points: np.ndarray, weights: np.ndarray) -> np.ndarray | None:
-    """Weighted least-squares ``(a, b, c)`` of ``1 / z = a u + b v + c``."""
-    design = np.column_stack([points[:, 0], points[:, 1], np.ones(len(points))]) * weights[:, None]
-    try:
-        solution, _, rank, _ = np.linalg.lstsq(design, weights / points[:, 2], rcond=None)
-    except np.linalg.LinAlgError:  # absurd depths (~1e38 m) overflow the SVD
+def _solve3(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+    """``matrix @ x = rhs`` for one 3 x 3 system by Cramer's rule (no LAPACK: see ``fit_support``)."""
+    c0, c1, c2 = matrix[:, 0], matrix[:, 1], matrix[:, 2]
+    det = float((c0 * np.cross(c1, c2)).sum())
+    if not math.isfinite(det) or abs(det) < 1e-300:
         return None
-    return solution if rank == 3 and np.isfinite(solution).all() else None
+    x = np.array([(rhs * np.cross(c1, c2)).sum(), (c0 * np.cross(rhs, c2)).sum(), (c0 * np.cross(c1, rhs)).sum()])
+    x /= det
+    return x if np.isfinite(x).all() else None
 
 
-def _depth_residuals(model: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``|z - plane depth|`` for every point under each of ``(K, 3)`` models: ``(K, N)``."""
-    inverse = np.atleast_2d(model) @ np.column_stack([points[:, 0], points[:, 1], np.ones(len(points))]).T
+def _inverse_depth_fit(points: np.ndarray) -> np.ndarray | None:
+    """Least-squares ``(a, b, c)`` of ``1 / z = a u + b v + c``, weighted by ``z^2`` so that the
+    residual is in metres of depth; pixel coordinates centred for the conditioning."""
+    u0, v0 = points[:, 0].mean(), points[:, 1].mean()
+    weight = points[:, 2] ** 2
+    columns = (points[:, 0] - u0, points[:, 1] - v0, np.ones(len(points)))
+    target = 1.0 / points[:, 2]
+    with np.errstate(over="ignore", invalid="ignore"):
+        normal = np.array([[(weight ** 2 * p * q).sum() for q in columns] for p in columns])
+        rhs = np.array([(weight ** 2 * p * target).sum() for p in columns])
+    solution = _solve3(normal, rhs)
+    if solution is None:
+        return None
+    a, b, c = solution
+    return np.array([a, b, c - a * u0 - b * v0])
+
+
+def _plane_through(points: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` models through ``(K, 3, 3)`` point triples (u, v, 1/z), NaN where collinear."""
+    u, v, w = points[:, :, 0], points[:, :, 1], 1.0 / points[:, :, 2]
+    du1, dv1, dw1 = u[:, 1] - u[:, 0], v[:, 1] - v[:, 0], w[:, 1] - w[:, 0]
+    du2, dv2, dw2 = u[:, 2] - u[:, 0], v[:, 2] - v[:, 0], w[:, 2] - w[:, 0]
+    nu, nv, nw = dv1 * dw2 - dw1 * dv2, dw1 * du2 - du1 * dw2, du1 * dv2 - dv1 * du2
     with np.errstate(divide="ignore", invalid="ignore"):
-        residual = np.abs(points[:, 2] - 1.0 / inverse)
-    return np.where(inverse > 0, residual, np.inf)
+        a, b = np.where(np.abs(nw) > 1e-6, -nu / nw, np.nan), np.where(np.abs(nw) > 1e-6, -nv / nw, np.nan)
+    return np.stack([a, b, w[:, 0] - a * u[:, 0] - b * v[:, 0]], axis=1)
 
 
-def _inlier_counts(models: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """How many points each model has within ``PLANE_TOLERANCE`` of depth, compared in inverse depth
+def _inverse_depth(model: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The model's inverse depth at the points (elementwise, no matrix product)."""
+    return model[0] * points[:, 0] + model[1] * points[:, 1] + model[2]
+
+
+def _inliers(model: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points within ``PLANE_TOLERANCE`` of the model's depth, compared in inverse depth
     (``|z - 1/w| < t`` is ``1/(z + t) < w < 1/(z - t)``): no division per model and point."""
-    inverse = models @ np.column_stack([points[:, 0], points[:, 1], np.ones(len(points))]).T
-    low = 1.0 / (points[:, 2] + PLANE_TOLERANCE)
-    high = np.where(points[:, 2] > PLANE_TOLERANCE, 1.0 / np.maximum(points[:, 2] - PLANE_TOLERANCE, 1e-12), np.inf)
-    return ((inverse > low) & (inverse < high)).sum(axis=1)
+    z = points[:, 2]
+    inverse = _inverse_depth(model, points)
+    with np.errstate(divide="ignore"):
+        high = np.where(z > PLANE_TOLERANCE, 1.0 / np.maximum(z - PLANE_TOLERANCE, 1e-12), np.inf)
+    return (inverse > 1.0 / (z + PLANE_TOLERANCE)) & (inverse < high)
 
 
 def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:
     """The dominant plane of the valid depth inside ``bounds`` (x, y, w, h; default the whole image).
 
     RANSAC on 3-point hypotheses keeps the one most pixels agree with (within ``PLANE_TOLERANCE``),
-    then two rounds of least squares on its inliers, weighted by ``z^2`` so that the residual is in
-    metres of depth. ``None`` when too few valid pixels or no plane explains ``PLANE_MIN_FRACTION``
-    of them: objects and clutter may cover a minority of the region, not most of it.
+    then two rounds of least squares on its inliers. ``None`` when too few valid pixels or no plane
+    explains ``PLANE_MIN_FRACTION`` of them: objects and clutter may cover a minority of the region,
+    not most of it. One hypothesis at a time and no BLAS/LAPACK: each worker thread that calls a
+    matrix product gets its own buffers, and the service's memory would grow with its threads.
     """
     d = np.asarray(depth)
     if d.ndim != 2:
@@ -173,23 +206,20 @@ def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> Suppo
     points = _valid_samples(d, bounds, rng)
     if len(points) < PLANE_MIN_POINTS:
         return None
-    triples = rng.integers(0, len(points), size=(PLANE_ITERATIONS, 3))
-    systems = np.concatenate([points[triples][:, :, :2], np.ones((PLANE_ITERATIONS, 3, 1))], axis=2)
-    solvable = np.abs(np.linalg.det(systems)) > 1e-6
-    if not solvable.any():
+    models = _plane_through(points[rng.integers(0, len(points), size=(PLANE_ITERATIONS, 3))])
+    models = models[np.isfinite(models).all(axis=1)]
+    if len(models) == 0:
         return None
-    models = np.linalg.solve(systems[solvable], 1.0 / points[triples[solvable]][:, :, 2:])[:, :, 0]
-    counts = _inlier_counts(models, points)
+    counts = [int(np.count_nonzero(_inliers(m, points))) for m in models]
     model = models[int(np.argmax(counts))]
     for _ in range(2):
-        inliers = _depth_residuals(model, points)[0] < PLANE_TOLERANCE
+        inliers = _inliers(model, points)
         if inliers.sum() < PLANE_MIN_POINTS:
             return None
-        refined = _inverse_depth_fit(points[inliers], points[inliers, 2] ** 2)
-        if refined is None:
+        model = _inverse_depth_fit(points[inliers])
+        if model is None:
             return None
-        model = refined
-    fraction = float((_depth_residuals(model, points)[0] < PLANE_TOLERANCE).mean())
+    fraction = float(_inliers(model, points).mean())
     if fraction < PLANE_MIN_FRACTION:
         return None
     return SupportPlane(float(model[0]), float(model[1]), float(model[2]), fraction)
