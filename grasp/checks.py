@@ -63,7 +63,6 @@ TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
 FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
 BLOCKED_FRACTION = 0.1       # a footprint is blocked when more of its valid pixels than this stand too high
 MAX_FOOTPRINT_PX = 1e6       # a finger footprint side, pixels, at most
-CHECK_NAMES = ("support", "on_object", "opening", "fingers_clear", "in_image")
 
 
 @dataclass(frozen=True)
