@@ -6,7 +6,7 @@ import pytest
 
 from grasp.metric import angle_difference
 from grasp.rectangle import Grasp
-from training.data.augment import AugmentConfig, compose, random_affine, random_depth_tilt, warp_sample
+from training.data.augment import AugmentConfig, compose, random_affine, random_colour, random_depth_tilt, warp_sample
 
 
 def _object_scene(h=240, w=320):
@@ -127,3 +127,20 @@ def test_depth_tilt_is_only_a_training_augmentation():
     assert np.array_equal(tilted.view(0, augmented=False).depth, plain.view(0, augmented=False).depth)
     with pytest.raises(ValueError, match="depth_tilt_m"):
         AugmentConfig(depth_tilt_m=-0.1)
+
+
+def test_colour_jitter_casts_colour_within_its_range_and_keeps_grey_grey():
+    rgb = np.full((8, 8, 3), 100, np.uint8)
+    rgb[:4] = (200, 50, 20)
+    seen = set()
+    for seed in range(20):
+        out = random_colour(np.random.default_rng(seed), rgb, 0.3)
+        assert out.dtype == np.uint8 and out.shape == rgb.shape
+        grey = out[4:].astype(int)
+        # A white-balance gain turns grey into a tint, never more than the gains allow.
+        assert ((grey >= 100 * 0.7 * 0.7 - 1) & (grey <= 100 * 1.3 * 1.3 + 1)).all()
+        seen.add(tuple(out[0, 0]))
+    assert len(seen) == 20  # every draw casts differently
+    assert random_colour(np.random.default_rng(0), rgb, 0.0) is rgb
+    with pytest.raises(ValueError, match="colour_jitter"):
+        AugmentConfig(colour_jitter=1.0)

@@ -45,6 +45,7 @@ class TrainConfig:
     off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
     augment: bool = True
     depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
+    colour_jitter: float = 0.0  # augmentation: random white balance, exposure, saturation, 1 +- this
     init_weights: str = ""     # start from this checkpoint's weights (fine-tuning); same architecture
     input_size: int = 224
     workers: int = 0
@@ -103,6 +104,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
     if not isinstance(cfg.depth_tilt_m, (int, float)) or not 0 <= cfg.depth_tilt_m <= 1:
         raise ValueError(f"depth_tilt_m must be a number of metres in [0, 1], got {cfg.depth_tilt_m!r}")
+    if not isinstance(cfg.colour_jitter, (int, float)) or not 0 <= cfg.colour_jitter < 1:
+        raise ValueError(f"colour_jitter must be a number in [0, 1), got {cfg.colour_jitter!r}")
     if cfg.init_weights and not Path(cfg.init_weights).is_file():
         raise ValueError(f"init_weights: checkpoint not found: {cfg.init_weights}")
     if cfg.input_size % 32:

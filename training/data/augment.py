@@ -1,5 +1,6 @@
 """Training augmentation (paper 4.5): rotation +-30 deg, a random crop keeping 85 %, horizontal flip p=0.5;
-and, beyond the paper, a random tilt of the depth (``depth_tilt_m``).
+and, beyond the paper, a random tilt of the depth (``depth_tilt_m``) and a random colour cast
+(``colour_jitter``).
 
 Everything is one 2 x 3 affine applied once (``cv2.warpAffine``) to RGB and depth, and through
 ``Grasp.transformed`` to the rectangles, so pixels and labels cannot drift apart.
@@ -12,7 +13,10 @@ No augmentation at test time: use the base affine alone.
 The depth tilt adds a random plane to the depth (metres, holes left as holes): the network input
 is ``d - mean(d)``, so a table seen obliquely reaches it as a ramp, and a network that learnt one
 camera's ramps reads another's as objects (measured on real Cornell crops: removing the fitted
-plane from the input alone raised the shipped model's top-1 from 0.65 to 0.88).
+plane from the input alone raised the shipped model's top-1 from 0.65 to 0.88). The colour cast
+(white balance, exposure, saturation) stands in for cameras and tables that synthetic textures do
+not cover: the network leans on colour far more than on depth (without colour the shipped model's
+top-1 on real Cornell falls to 0.20).
 """
 from __future__ import annotations
 
@@ -31,6 +35,7 @@ class AugmentConfig:
     crop_fraction: float = 0.85     # side of the random crop, as a fraction of the view
     flip_probability: float = 0.5
     depth_tilt_m: float = 0.0       # largest change of the added plane across the view, per axis
+    colour_jitter: float = 0.0      # relative range of the random channel gains, exposure and saturation
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_rotation_deg <= 180.0:
@@ -41,6 +46,8 @@ class AugmentConfig:
             raise ValueError(f"flip_probability must be in [0, 1], got {self.flip_probability}")
         if not 0.0 <= self.depth_tilt_m <= 1.0:
             raise ValueError(f"depth_tilt_m must be in [0, 1] metres, got {self.depth_tilt_m}")
+        if not 0.0 <= self.colour_jitter < 1.0:
+            raise ValueError(f"colour_jitter must be in [0, 1), got {self.colour_jitter}")
 
 
 def _homogeneous(affine) -> np.ndarray:
@@ -106,3 +113,16 @@ def random_depth_tilt(rng: np.random.Generator, depth: np.ndarray, max_change_m:
         valid = np.isfinite(depth) & (depth > 0)
     # A plane that would push a pixel to or behind the camera is no camera's view: clamp it.
     return np.where(valid, np.maximum(depth + ramp, 1e-3), depth).astype(np.float32)
+
+
+def random_colour(rng: np.random.Generator, rgb: np.ndarray, strength: float) -> np.ndarray:
+    """``rgb`` (uint8) under a random white balance (a gain per channel), exposure (one gain) and
+    saturation (blend with its grey), each drawn from ``1 +- strength``; ``strength = 0``: unchanged."""
+    if strength <= 0:
+        return rgb
+    gains = rng.uniform(1 - strength, 1 + strength, 3) * rng.uniform(1 - strength, 1 + strength)
+    saturation = rng.uniform(1 - strength, 1 + strength)
+    out = rgb.astype(np.float32) * gains.astype(np.float32)
+    grey = out.mean(axis=2, keepdims=True)
+    out = grey + np.float32(saturation) * (out - grey)
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)

@@ -18,7 +18,7 @@
   the mean of the ground-truth centres, shifted to lie inside the image;
   ``crop="resize"`` (Jacquard): the whole image resized to ``size x size``.
 * ``augment``: ``True`` or an ``AugmentConfig`` for training (rotation, 85 % crop, flip applied
-  together to pixels and rectangles, and an optional depth tilt); test mode (the default) is
+  together to pixels and rectangles, and an optional depth tilt and colour cast); test mode (the default) is
   deterministic.
 * ``view(i)`` gives everything at once (rgb, depth, grasps, the source->view affine, name) and
   ``view_affine(i)`` the affine alone, to map predictions back to source pixels with
@@ -37,7 +37,7 @@ from grasp.constants import CROP_SIZE
 from grasp.inputs import make_input
 from grasp.maps import draw_targets
 from grasp.rectangle import Grasp
-from training.data.augment import AugmentConfig, compose, random_affine, random_depth_tilt, warp_sample
+from training.data.augment import AugmentConfig, compose, random_affine, random_colour, random_depth_tilt, warp_sample
 from training.data.base import GraspDataset, check_index
 from training.data.jacquard import resize_affine
 
@@ -122,6 +122,7 @@ class GraspTorchDataset(Dataset):
         rgb, depth, grasps = warp_sample(sample.rgb, sample.depth, sample.grasps, affine, (self.size, self.size))
         if config:
             depth = random_depth_tilt(rng, depth, config.depth_tilt_m)
+            rgb = random_colour(rng, rgb, config.colour_jitter)
         return View(rgb, depth, grasps, affine, sample.name, sample.object_id)
 
     def view_affine(self, i: int) -> np.ndarray:
