@@ -50,6 +50,17 @@ def test_two_epochs_lower_the_loss_and_write_loadable_checkpoints(scenes, tmp_pa
     assert q.shape == (1, 1, 224, 224) and 0 <= q.min() and q.max() <= 1
 
 
+def test_keep_every_epoch_writes_each_epochs_checkpoint(scenes, tmp_path):
+    out = tmp_path / "run"
+    assert train_main(_overrides(scenes, out, "epochs=2", "keep_every_epoch=true")) == 0
+    last = torch.load(out / "last.pt", weights_only=True)
+    second = torch.load(out / "epoch2.pt", weights_only=True)
+    first, config = load_checkpoint(out / "epoch1.pt")
+    assert all(torch.equal(last[k], second[k]) for k in last)
+    assert config["metrics"]["epoch"] == 1
+    assert not all(torch.equal(first.state_dict()[k], second[k]) for k in second)
+
+
 def test_resume_continues_where_it_stopped(scenes, tmp_path):
     out = tmp_path / "run"
     assert train_main(_overrides(scenes, out, "epochs=1")) == 0

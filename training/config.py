@@ -52,6 +52,7 @@ class TrainConfig:
     amp: bool = True  # mixed precision, CUDA only
     max_batches_per_epoch: int = 0  # 0 = the whole training set; >0 caps an epoch (quick runs)
     resume: bool = False
+    keep_every_epoch: bool = False  # also write epoch<N>.pt/.json (to choose an epoch on other data later)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

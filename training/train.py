@@ -4,7 +4,7 @@
     torchrun --nproc_per_node 2 -m training.train --config ...      # DistributedDataParallel
 
 Writes into `out_dir`: best.pt/.json and last.pt/.json (state_dict + config, see
-training/checkpoint.py), state.pt (optimiser, scheduler and progress, for --resume) and
+training/checkpoint.py; with `keep_every_epoch`, epoch<N>.pt/.json too), state.pt (optimiser, scheduler and progress, for --resume) and
 metrics.jsonl (one line per epoch). Validation accuracy is the rectangle metric (SPEC.md) on the
 top-1 grasp of a validation subset carved from the training folds; the test fold is never seen.
 
@@ -217,6 +217,8 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
             if improved:
                 save_checkpoint(out / "best", model, checkpoint_config(cfg, meta))
             save_checkpoint(out / "last", model, checkpoint_config(cfg, meta))
+            if cfg.keep_every_epoch:
+                save_checkpoint(out / f"epoch{epoch + 1}", model, checkpoint_config(cfg, meta))
             torch.save(
                 {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
                  "scheduler": scheduler.state_dict(), "progress": state, "torch_rng": torch.get_rng_state()},
