@@ -88,8 +88,11 @@ synthetic: $(DEV_STAMP)
 	$(BIN)/python -m training.synthetic --out data/synthetic --n $(SCENES) --seed $(SEED) \
 		--contact-sheet data/synthetic-sheet.png
 
+# Two stages: from scratch (runs/synthetic), then fine-tuned with the depth tilt and colour cast
+# (runs/synthetic-tilt/epoch<N>); the real development set chooses the epoch (models/README.md).
 train-shipped: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config training/configs/synthetic.toml $(foreach s,$(SET),--set $(s))
+	$(BIN)/python -m training.train --config training/configs/synthetic-tilt.toml
 
 # The shipped model fine-tuned on your own labelled images (ROOT: a Cornell-format folder) for a few
 # CPU epochs: runs/finetune/best.pt, not the shipped model. SET="epochs=6 lr=1e-4" overrides the config.

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,24 +43,13 @@ from service.pipeline import CHECK_CANDIDATES, predict_checked
 from service.runner import GraspRunner
 from service.schemas import GraspOptions
 from service.settings import DEFAULT_MODEL
+from training.intervals import wilson_interval  # numpy only, no torch
 
 DEFAULT_REALCAM = Path("/work/shared/data/realcam")
 DEFAULT_CORNELL = Path("/work/shared/data/cornell-dev/01")
 SIZES = ("fixed", "auto")
 TILE = (200, 150)  # contact sheet tile, width x height (a sheet of about 2 MB)
 SHEET_COLUMNS = 4  # frames per row (each frame: checks off | checks on)
-Z_95 = 1.959964
-
-
-def wilson_interval(successes: int, total: int, z: float = Z_95) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (``(0, 1)`` when ``total`` is 0)."""
-    if total == 0:
-        return 0.0, 1.0
-    p = successes / total
-    denominator = 1 + z * z / total
-    centre = (p + z * z / (2 * total)) / denominator
-    half = z * math.sqrt(p * (1 - p) / total + z * z / (4 * total * total)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 @dataclass(frozen=True)
