@@ -112,7 +112,8 @@ def probe(weights: Path, dataset: str, root: Path) -> list[dict]:
     kind = "cornell" if dataset == "synthetic" else dataset
     model, config = load_checkpoint(weights)
     size = config.get("input_size", 224)
-    data = test_dataset(open_source(kind, root), range(len(open_source(kind, root))), kind, size=size)
+    source = open_source(kind, root)
+    data = test_dataset(source, range(len(source)), kind, size=size)
     plain = [(v.rgb, v.depth, v.grasps) for v in (data.view(i) for i in range(len(data)))]
     rows = []
     for name, change in TENSOR_PROBES.items():
