@@ -28,12 +28,13 @@ def predict_grasps(model: torch.nn.Module, x: torch.Tensor, top_k: int = 1) -> l
 
 @torch.no_grad()
 def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_size: int = 16,
-                   indices: list[int] | None = None, top_k: int = 1) -> list[dict]:
+                   indices: list[int] | None = None, top_k: int = 1, change_input=None) -> list[dict]:
     """Per image: its index, the top-1 grasp (or None) and whether it is correct under the metric,
     the first ``top_k`` decoded grasps (best first) and the ground truth, both in the view's pixels.
 
     `dataset.view(i)` gives the image and its ground truth in the network's pixels; each image is
-    read once, and the input is built by grasp.inputs.make_input as everywhere else.
+    read once, and the input is built by grasp.inputs.make_input as everywhere else;
+    ``change_input`` (4 x H x W array -> array) alters it on purpose (training.probe).
     """
     model.eval()
     indices = list(range(len(dataset))) if indices is None else indices
@@ -41,7 +42,10 @@ def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_
     for start in range(0, len(indices), batch_size):
         chunk = indices[start : start + batch_size]
         views = [dataset.view(i) for i in chunk]
-        x = torch.stack([torch.from_numpy(make_input(v.rgb, v.depth)) for v in views]).to(device)
+        inputs = [make_input(v.rgb, v.depth) for v in views]
+        if change_input is not None:
+            inputs = [change_input(a) for a in inputs]
+        x = torch.stack([torch.from_numpy(a) for a in inputs]).to(device)
         for i, view, grasps in zip(chunk, views, predict_grasps(model, x, top_k)):
             best = grasps[0] if grasps else None
             ok = best is not None and grasp_success(best, view.grasps)

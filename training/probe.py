@@ -28,12 +28,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from grasp.inputs import make_input
-from grasp.metric import grasp_success
 from training.checkpoint import load_checkpoint
 from training.data.augment import compose, warp_sample
-from training.data.torch_dataset import grasp_crop_affine
-from training.predict import predict_grasps
+from training.data.torch_dataset import View, grasp_crop_affine
+from training.evaluate import first_correct_rank
+from training.predict import evaluate_items
 from training.sources import CROP, open_source, test_dataset
 
 RAMP_M = 0.3  # metres across the view: the order of a Cornell crop's own table ramp (about 0.4 m)
@@ -73,7 +72,7 @@ def _grey(x: np.ndarray) -> np.ndarray:
 
 
 TENSOR_PROBES = {
-    "as-is": lambda x: x,
+    "as-is": None,
     "no-colour": _zeroed(slice(1, 4)),
     "grey": _grey,
     "no-depth": _zeroed(slice(0, 1)),
@@ -84,28 +83,31 @@ TENSOR_PROBES = {
 ZOOMS = {"zoom-0.8": 0.8, "zoom-1.25": 1.25}
 
 
-def _zoomed_views(data, zoom: float, size: int):
-    """The test views, with the crop scaled by ``zoom`` about its centre (Cornell-protocol crops)."""
-    centre = (size - 1) / 2.0
-    scale = np.array([[zoom, 0.0, centre * (1 - zoom)], [0.0, zoom, centre * (1 - zoom)]])
-    for i in range(len(data)):
-        sample = data.datasets[0].dataset[data.datasets[0].source_index(i)]
-        affine = compose(grasp_crop_affine(sample.grasps, sample.depth.shape, size), scale)
-        yield warp_sample(sample.rgb, sample.depth, sample.grasps, affine, (size, size))
+class _Zoomed:
+    """The test views of ``data`` with the crop scaled by ``zoom`` about its centre (Cornell protocol)."""
+
+    def __init__(self, data, zoom: float, size: int):
+        self.data, self.size = data, size
+        centre = (size - 1) / 2.0
+        self.scale = np.array([[zoom, 0.0, centre * (1 - zoom)], [0.0, zoom, centre * (1 - zoom)]])
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def view(self, i: int) -> View:
+        part = self.data.datasets[0]
+        sample = part.dataset[part.source_index(i)]
+        affine = compose(grasp_crop_affine(sample.grasps, sample.depth.shape, self.size), self.scale)
+        rgb, depth, grasps = warp_sample(sample.rgb, sample.depth, sample.grasps, affine, (self.size, self.size))
+        return View(rgb, depth, grasps, affine, sample.name, sample.object_id)
 
 
-@torch.no_grad()
-def _score(model, views, probe, batch: int = 16) -> tuple[float, float, int]:
-    top1 = top5 = n = 0
-    views = list(views)
-    for start in range(0, len(views), batch):
-        chunk = views[start:start + batch]
-        x = torch.from_numpy(np.stack([probe(make_input(rgb, depth)) for rgb, depth, _ in chunk]))
-        for (_, _, truth), grasps in zip(chunk, predict_grasps(model, x, top_k=5)):
-            top1 += bool(grasps) and grasp_success(grasps[0], truth)
-            top5 += any(grasp_success(g, truth) for g in grasps)
-            n += 1
-    return top1 / max(n, 1), top5 / max(n, 1), n
+def _score(model, data, change=None) -> dict:
+    items = evaluate_items(model, data, torch.device("cpu"), top_k=5, change_input=change)
+    n = max(len(items), 1)
+    return {"top1": sum(r["correct"] for r in items) / n,
+            "top5": sum(first_correct_rank(r["grasps"], r["truth"]) is not None for r in items) / n,
+            "n": len(items)}
 
 
 def probe(weights: Path, dataset: str, root: Path) -> list[dict]:
@@ -114,15 +116,9 @@ def probe(weights: Path, dataset: str, root: Path) -> list[dict]:
     size = config.get("input_size", 224)
     source = open_source(kind, root)
     data = test_dataset(source, range(len(source)), kind, size=size)
-    plain = [(v.rgb, v.depth, v.grasps) for v in (data.view(i) for i in range(len(data)))]
-    rows = []
-    for name, change in TENSOR_PROBES.items():
-        top1, top5, n = _score(model, plain, change)
-        rows.append({"probe": name, "top1": top1, "top5": top5, "n": n})
+    rows = [{"probe": name, **_score(model, data, change)} for name, change in TENSOR_PROBES.items()]
     if CROP[kind] == "grasps":  # zooming a resized whole image would only change its border
-        for name, zoom in ZOOMS.items():
-            top1, top5, n = _score(model, _zoomed_views(data, zoom, size), TENSOR_PROBES["as-is"])
-            rows.append({"probe": name, "top1": top1, "top5": top5, "n": n})
+        rows += [{"probe": name, **_score(model, _Zoomed(data, zoom, size))} for name, zoom in ZOOMS.items()]
     return rows
 
 
