@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=FORMATS, default="cornell", help="file layout (default cornell)")
     p.add_argument("--objects-min", type=_positive_int, default=1, help="fewest objects per scene (default 1)")
     p.add_argument("--objects-max", type=_positive_int, default=4, help="most objects per scene (default 4, at most 12)")
+    p.add_argument("--end-margin", type=float, default=0.0, metavar="FRACTION",
+                   help="no label within this fraction of an elongated part's length from its ends, "
+                        "as annotators grasp (default 0: labels anywhere)")
     p.add_argument("--contact-sheet", metavar="PATH", help="also write a PNG of the first scenes beside their grasps")
     p.add_argument("--workers", type=_positive_int, default=max(1, min(8, os.cpu_count() or 1)),
                    help="processes (default: the CPU count, at most 8); output does not depend on it")
@@ -57,7 +60,8 @@ def main(argv=None) -> int:
     try:
         with tqdm(total=args.n, unit="scene", desc="scenes") as bar:
             summary = generate_dataset(args.out, args.n, args.seed, args.format, args.objects_min, args.objects_max,
-                                       args.workers, args.contact_sheet, progress=bar.update)
+                                       args.workers, args.contact_sheet, progress=bar.update,
+                                       end_margin=args.end_margin)
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 1

@@ -2,14 +2,14 @@
 from __future__ import annotations
 
 import multiprocessing
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from grasp.imageio import write_rgb
-from training.synthetic.scene import Scene, SceneConfig, generate_scene
+from training.synthetic.scene import GRIPPERS, Scene, SceneConfig, generate_scene
 from training.synthetic.writer import (contact_sheet, contact_tile, cornell_z_line, jacquard_name,
                                        write_cornell, write_jacquard)
 
@@ -49,7 +49,7 @@ def _worker(args):
 
 def generate_dataset(out, n: int, seed: int = 0, fmt: str = "cornell", objects_min: int = 1, objects_max: int = 4,
                      workers: int = 1, contact_sheet_path=None,
-                     progress: Callable[[int], None] | None = None) -> dict:
+                     progress: Callable[[int], None] | None = None, end_margin: float = 0.0) -> dict:
     """Write ``n`` scenes under ``out``; returns a summary (scenes, grasps, path of the sheet)."""
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -57,7 +57,10 @@ def generate_dataset(out, n: int, seed: int = 0, fmt: str = "cornell", objects_m
         raise ValueError(f"--n must be at least 1, got {n}")
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
-    config = SceneConfig(style=fmt, objects_min=objects_min, objects_max=objects_max)
+    if not 0.0 <= end_margin < 0.5:
+        raise ValueError(f"--end-margin must be in [0, 0.5), got {end_margin}")
+    config = SceneConfig(style=fmt, objects_min=objects_min, objects_max=objects_max,
+                         gripper=replace(GRIPPERS[fmt], end_margin=end_margin))
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")

@@ -23,6 +23,9 @@ class GripperSpec:
     friction_deg: float = 20.0        # half angle of the antipodal cone
     extra_scale: tuple[float, float] = (1.05, 1.2)       # opening = chord * this + extra_m
     extra_m: tuple[float, float] = (0.022, 0.04)         # Cornell: a 10 px pen gets a 25-28 px opening
+    # Annotators grasp an elongated part away from its ends: no label within this fraction of the
+    # part's length from either end (0: labels anywhere an antipodal chord fits).
+    end_margin: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,9 @@ def antipodal_grasps(rng: np.random.Generator, part: np.ndarray, heights: np.nda
     p1 = centre - direction * s1[:, None]
     p2 = centre + direction * s2[:, None]
 
+    if spec.end_margin > 0:
+        ok &= ~_near_part_end(cells, 0.5 * (p1 + p2), spec.end_margin)
+
     n1 = _normal_at(grad_i, grad_j, p1)
     n2 = _normal_at(grad_i, grad_j, p2)
     cos_cone = np.cos(np.radians(spec.friction_deg))
@@ -88,6 +94,25 @@ def antipodal_grasps(rng: np.random.Generator, part: np.ndarray, heights: np.nda
         if len(result) >= n_max:
             break
     return result
+
+
+def _near_part_end(cells: np.ndarray, points: np.ndarray, margin: float, min_aspect: float = 1.5) -> np.ndarray:
+    """Which ``points`` lie within ``margin`` x length of either end of an elongated part.
+
+    The part's length runs along the main axis of its cells; a part whose axes differ by less than
+    ``min_aspect`` (a sphere, a mug's rim) has no ends.
+    """
+    mean = cells.mean(axis=0)
+    cov = np.cov((cells - mean).T) if len(cells) > 2 else np.eye(2)
+    values, vectors = np.linalg.eigh(cov)
+    if values[1] < min_aspect ** 2 * max(values[0], 1e-9):
+        return np.zeros(len(points), bool)
+    axis = vectors[:, 1]
+    along = (cells - mean) @ axis
+    lo, hi = along.min(), along.max()
+    t = (points - mean) @ axis
+    band = margin * (hi - lo)
+    return (t < lo + band) | (t > hi - band)
 
 
 def _exit_distance(mask, centre, direction, steps):
