@@ -144,3 +144,14 @@ def test_colour_jitter_casts_colour_within_its_range_and_keeps_grey_grey():
     assert random_colour(np.random.default_rng(0), rgb, 0.0) is rgb
     with pytest.raises(ValueError, match="colour_jitter"):
         AugmentConfig(colour_jitter=1.0)
+
+
+def test_scale_jitter_zooms_in_and_out_within_its_range():
+    config = AugmentConfig(scale_jitter=0.25)
+    scales = [math.sqrt(abs(np.linalg.det(random_affine(np.random.default_rng(seed), (224, 224), config)[:, :2])))
+              for seed in range(300)]
+    low, high = 1 / (0.85 * 1.25), 1.25 / 0.85
+    assert low - 1e-9 <= min(scales) < low * 1.05 and high / 1.05 < max(scales) <= high + 1e-9
+    assert min(scales) < 1.0  # a zoom out: objects smaller than in the source
+    with pytest.raises(ValueError, match="scale_jitter"):
+        AugmentConfig(scale_jitter=1.0)

@@ -46,6 +46,7 @@ class TrainConfig:
     augment: bool = True
     depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
     colour_jitter: float = 0.0  # augmentation: random white balance, exposure, saturation, 1 +- this
+    scale_jitter: float = 0.0  # augmentation: the random crop's side times 1 +- this (other object scales)
     init_weights: str = ""     # start from this checkpoint's weights (fine-tuning); same architecture
     input_size: int = 224
     workers: int = 0
@@ -107,6 +108,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"depth_tilt_m must be a number of metres in [0, 1], got {cfg.depth_tilt_m!r}")
     if not isinstance(cfg.colour_jitter, (int, float)) or not 0 <= cfg.colour_jitter < 1:
         raise ValueError(f"colour_jitter must be a number in [0, 1), got {cfg.colour_jitter!r}")
+    if not isinstance(cfg.scale_jitter, (int, float)) or not 0 <= cfg.scale_jitter < 1:
+        raise ValueError(f"scale_jitter must be a number in [0, 1), got {cfg.scale_jitter!r}")
     if cfg.init_weights and not Path(cfg.init_weights).is_file():
         raise ValueError(f"init_weights: checkpoint not found: {cfg.init_weights}")
     if cfg.input_size % 32:

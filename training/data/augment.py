@@ -33,6 +33,7 @@ from grasp.rectangle import Grasp
 class AugmentConfig:
     max_rotation_deg: float = 30.0
     crop_fraction: float = 0.85     # side of the random crop, as a fraction of the view
+    scale_jitter: float = 0.0       # the crop's side times 1 +- this (log-uniform): objects at other scales
     flip_probability: float = 0.5
     depth_tilt_m: float = 0.0       # largest change of the added plane across the view, per axis
     colour_jitter: float = 0.0      # relative range of the random channel gains, exposure and saturation
@@ -42,6 +43,8 @@ class AugmentConfig:
             raise ValueError(f"max_rotation_deg must be in [0, 180], got {self.max_rotation_deg}")
         if not 0.0 < self.crop_fraction <= 1.0:
             raise ValueError(f"crop_fraction must be in (0, 1], got {self.crop_fraction}")
+        if not 0.0 <= self.scale_jitter < 1.0:
+            raise ValueError(f"scale_jitter must be in [0, 1), got {self.scale_jitter}")
         if not 0.0 <= self.flip_probability <= 1.0:
             raise ValueError(f"flip_probability must be in [0, 1], got {self.flip_probability}")
         if not 0.0 <= self.depth_tilt_m <= 1.0:
@@ -73,6 +76,8 @@ def random_affine(rng: np.random.Generator, out_shape: Sequence[int], config: Au
     rotation = cv2.getRotationMatrix2D((cx, cy), angle, 1.0)
     # Crop a window of crop_fraction of the view at a random place, and zoom it back to the view.
     f = config.crop_fraction
+    if config.scale_jitter > 0:  # drawn only when asked, so the other draws repeat without it
+        f *= np.exp(rng.uniform(-1.0, 1.0) * np.log1p(config.scale_jitter))
     shift_x = rng.uniform(-0.5, 0.5) * (1.0 - f) * w
     shift_y = rng.uniform(-0.5, 0.5) * (1.0 - f) * h
     zoom = np.array([[1 / f, 0.0, cx - (cx + shift_x) / f], [0.0, 1 / f, cy - (cy + shift_y) / f]])
