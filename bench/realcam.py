@@ -38,7 +38,7 @@ from grasp.constants import CROP_SIZE
 from grasp.imageio import read_depth
 from grasp.metric import grasp_success
 from grasp.rectangle import Grasp
-from service.overlay import draw_grasps
+from grasp.overlay import draw_grasps
 from service.pipeline import CHECK_CANDIDATES, predict_checked
 from service.runner import GraspRunner
 from service.schemas import GraspOptions

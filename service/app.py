@@ -31,7 +31,7 @@ from service.errors import ServiceError, bad_request, unprocessable, unsupported
 from service.images import decode_rgb
 from service.limits import BodyLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
-from service.overlay import draw_grasps
+from grasp.overlay import draw_grasps
 from service.pipeline import handle_grasp
 from service.runner import GraspRunner
 from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 
 from grasp.rectangle import Grasp
-from service.overlay import draw_grasps
+from grasp.overlay import draw_grasps
 
 
 def multipart(files: dict[str, tuple[str, bytes]]) -> tuple[bytes, str]:

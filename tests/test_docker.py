@@ -15,10 +15,10 @@ import pytest
 import yaml
 
 from service.settings import DEFAULT_MODEL, ENVIRONMENT
+from tests.support.paths import REPO_ROOT
 
-REPO = Path(__file__).resolve().parent.parent
-DOCKERFILE = REPO / "docker" / "Dockerfile"
-MANIFESTS = sorted((REPO / "docker" / "k8s").glob("*.yaml"))
+DOCKERFILE = REPO_ROOT / "docker" / "Dockerfile"
+MANIFESTS = sorted((REPO_ROOT / "docker" / "k8s").glob("*.yaml"))
 KUBERNETES_VERSION = "1.30.0"
 
 
@@ -61,7 +61,7 @@ def test_image_is_slim_service_only_non_root_with_healthcheck():
     assert re.fullmatch(r"python:3\.11[\w.]*-slim[\w-]*", base), base
     runs = " ".join(a for n, a in instructions if n == "RUN")
     assert "-r requirements/service.txt" in runs and "torch" not in runs
-    assert "torch" not in (REPO / "requirements" / "service.txt").read_text().replace("Never add torch", "")
+    assert "torch" not in (REPO_ROOT / "requirements" / "service.txt").read_text().replace("Never add torch", "")
     copies = [a.split() for n, a in instructions if n == "COPY"]
     assert ["requirements/service.txt", "requirements/service.txt"] in copies
     sources = {c[0].rstrip("/") for c in copies}
@@ -83,19 +83,19 @@ def test_image_settings_are_the_service_settings():
     assert {k for k in configured if k.startswith("CFFGN_") or k in ("HOST", "PORT")} <= service_variables
     assert configured["HOST"] == "0.0.0.0" and configured["PORT"] == "8000"
     # The model the image copies is where CFFGN_MODEL points, and is the service's default.
-    assert configured["CFFGN_MODEL"] == "/app/" + DEFAULT_MODEL.relative_to(REPO).as_posix()
+    assert configured["CFFGN_MODEL"] == "/app/" + DEFAULT_MODEL.relative_to(REPO_ROOT).as_posix()
 
 
 def test_shipped_model_is_present():
     if not DEFAULT_MODEL.is_file():
-        pytest.skip(f"{DEFAULT_MODEL.relative_to(REPO)} is not committed yet (the image build needs it)")
+        pytest.skip(f"{DEFAULT_MODEL.relative_to(REPO_ROOT)} is not committed yet (the image build needs it)")
     assert DEFAULT_MODEL.stat().st_size > 10_000
 
 
 def test_copied_code_alone_imports_the_service(tmp_path):
     """Only what the Dockerfile copies: grasp/ and service/ must be enough to import the app."""
     for package in ("grasp", "service"):
-        shutil.copytree(REPO / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(REPO_ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     run = subprocess.run([sys.executable, "-c", "import service.app, service.__main__, service.client, service.spec;"
                           "import sys; assert 'torch' not in sys.modules and 'training' not in sys.modules"],
@@ -122,7 +122,7 @@ def test_deployment_probes_resources_and_model():
     assert {"requests", "limits"} <= set(container["resources"])
     assert {"cpu", "memory"} <= set(container["resources"]["limits"])
     env = {e["name"]: e.get("value") for e in container["env"]}
-    assert env["CFFGN_MODEL"] == "/app/" + DEFAULT_MODEL.relative_to(REPO).as_posix()
+    assert env["CFFGN_MODEL"] == "/app/" + DEFAULT_MODEL.relative_to(REPO_ROOT).as_posix()
     assert set(env) <= set(ENVIRONMENT)
     assert any(v["name"] == "models" for v in pod["volumes"])
     assert pod["securityContext"]["runAsNonRoot"] is True
@@ -132,7 +132,7 @@ def test_deployment_probes_resources_and_model():
 
 
 def test_an_invalid_manifest_is_rejected():
-    broken = yaml.safe_load((REPO / "docker" / "k8s" / "deployment.yaml").read_text())
+    broken = yaml.safe_load((REPO_ROOT / "docker" / "k8s" / "deployment.yaml").read_text())
     broken["spec"]["replicas"] = "two"
     with pytest.raises(kubernetes_validate.ValidationError):
         kubernetes_validate.validate(broken, KUBERNETES_VERSION, strict=True)

@@ -9,10 +9,10 @@ from training.data.cornell import CornellDataset
 from training.evaluate import analyse_top1, first_correct_rank, object_ids_for
 from training.evaluate import main as evaluate_main
 from training.synthetic import generate_dataset
+from tests.support.paths import REPO_ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "models/cffgn-synthetic.pt"
-DEV_OBJECTS = ROOT / "training/data/cornell-01-objects.txt"
+SHIPPED = REPO_ROOT / "models/cffgn-synthetic.pt"
+DEV_OBJECTS = REPO_ROOT / "training/data/cornell-01-objects.txt"
 LABEL = Grasp(100, 100, 0.0, 40, 20)
 
 

@@ -10,10 +10,10 @@ import torch
 from training.checkpoint import load_checkpoint
 from training.config import load_config
 from training.synthetic import generate_dataset
+from tests.support.paths import REPO_ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "training/configs/finetune.toml"
-SHIPPED = ROOT / "models/cffgn-synthetic.pt"
+CONFIG = REPO_ROOT / "training/configs/finetune.toml"
+SHIPPED = REPO_ROOT / "models/cffgn-synthetic.pt"
 # The venv stamp counts as up to date: the test must not install anything.
 MAKE = ["make", "--no-print-directory", "-o", ".venv/.dev-installed", "-o", ".venv/.service-installed"]
 
@@ -22,13 +22,13 @@ def _make(*args: str) -> subprocess.CompletedProcess:
     if shutil.which("make") is None:
         pytest.skip("make is not installed")
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    return subprocess.run([*MAKE, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    return subprocess.run([*MAKE, *args], cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 
 def test_the_config_starts_from_the_shipped_model_at_a_lower_rate(monkeypatch, tmp_path):
-    monkeypatch.chdir(ROOT)  # init_weights is relative to the repository, where make runs
+    monkeypatch.chdir(REPO_ROOT)  # init_weights is relative to the repository, where make runs
     cfg = load_config(CONFIG, [f"data.0.root={tmp_path}"])
-    shipped = load_config(ROOT / "training/configs/synthetic.toml")
+    shipped = load_config(REPO_ROOT / "training/configs/synthetic.toml")
     assert Path(cfg.init_weights).resolve() == SHIPPED
     assert cfg.arch == load_checkpoint(SHIPPED)[1]["arch"]
     assert cfg.lr < shipped.lr and cfg.epochs <= 6 and cfg.off_grasp_weight == shipped.off_grasp_weight

@@ -17,7 +17,7 @@ import pytest
 
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, free_port
-from tests.test_reliability_support import artifacts_dir, service_model
+from tests.support.reliability import artifacts_dir, service_model
 
 CHROMIUM = Path("/usr/bin/chromium")
 ELEMENT = "element-6066-11e4-a52e-4f735466cecf"  # the W3C key of an element reference

@@ -29,8 +29,8 @@ import pytest
 from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, resident_kib
-from service.settings import REPO_ROOT
-from tests.test_reliability_support import artifacts_dir, png_bytes, service_model
+from tests.support.paths import REPO_ROOT
+from tests.support.reliability import artifacts_dir, png_bytes, service_model
 
 LONG = os.environ.get("CFFGN_RELIABILITY") == "long"
 LOAD_SECONDS = 60.0 if LONG else 10.0

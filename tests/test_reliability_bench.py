@@ -9,8 +9,8 @@ import sys
 import cv2
 
 from bench.report import targets
-from service.settings import REPO_ROOT
-from tests.test_reliability_support import service_model
+from tests.support.paths import REPO_ROOT
+from tests.support.reliability import service_model
 
 
 def _model_result(arch: str, threads: int, median_ms: float, runtime: str = "onnxruntime") -> dict:

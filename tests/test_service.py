@@ -21,7 +21,7 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.runner import GraspRunner
 from service.settings import Settings
-from tests.test_service_support import (MODEL_ANGLE, MODEL_WIDTH, controlled_model_path, decode_map, depth_png,
+from tests.support.service import (MODEL_ANGLE, MODEL_WIDTH, controlled_model_path, decode_map, depth_png,
                                         depth_tiff, disc_scene, jpeg, npy, png)
 
 CENTRE = (400, 260)          # the disc's centre in the 640 x 480 scene
@@ -366,7 +366,7 @@ def test_app_fails_clearly_on_a_missing_model(tmp_path):
 
 def test_a_fixed_size_model_refuses_other_sizes_clearly(tmp_path, scene):
     pytest.importorskip("onnx")
-    from tests.test_service_support import build_controlled_model
+    from tests.support.service import build_controlled_model
 
     fixed = build_controlled_model(tmp_path / "fixed.onnx", height=224, width=224)
     with TestClient(create_app(Settings(model_path=fixed, threads=1))) as fixed_client:

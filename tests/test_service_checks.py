@@ -1,5 +1,5 @@
 """POST /grasp with the depth checks: the re-ranking, the parameters and their errors, size=auto,
-and no grasp centre on the image border or the padding. The controlled model (tests/test_service_support.py)
+and no grasp centre on the image border or the padding. The controlled model (tests/support/service.py)
 puts a Q blob on every bright disc, opening 30 network pixels at 30 degrees."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.runner import GraspRunner
 from service.settings import Settings
-from tests.test_service_support import controlled_model_path, depth_png, png
+from tests.support.service import controlled_model_path, depth_png, png
 
 FULL = "0,0,640,480"   # with size 640: one network pixel per image pixel
 TABLE, DISC_TOP = 0.8, 0.75

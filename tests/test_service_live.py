@@ -14,7 +14,6 @@ import textwrap
 import threading
 import time
 import urllib.request
-from pathlib import Path
 
 import cv2
 import httpx
@@ -25,9 +24,9 @@ import uvicorn
 from service import client as grasp_client
 from service.app import create_app
 from service.settings import Settings
-from tests.test_service_support import controlled_model_path, depth_png, depth_tiff, disc_scene, png
+from tests.support.paths import REPO_ROOT
+from tests.support.service import controlled_model_path, depth_png, depth_tiff, disc_scene, png
 
-REPO = Path(__file__).resolve().parent.parent
 BODY_LIMIT = 4 * 1024 * 1024  # a float32 640 x 480 TIFF is 1.2 MB
 
 
@@ -173,9 +172,9 @@ def test_service_serves_where_torch_cannot_be_imported(model_path, tmp_path):
     sock = _free_socket()
     port = sock.getsockname()[1]
     sock.close()
-    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{REPO}", "CFFGN_MODEL": str(model_path),
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{REPO_ROOT}", "CFFGN_MODEL": str(model_path),
            "HOST": "127.0.0.1", "PORT": str(port), "CFFGN_THREADS": "1"}
-    process = subprocess.Popen([sys.executable, "-m", "service"], cwd=REPO, env=env,
+    process = subprocess.Popen([sys.executable, "-m", "service"], cwd=REPO_ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -199,11 +198,11 @@ def test_service_serves_where_torch_cannot_be_imported(model_path, tmp_path):
 
 
 def test_service_refuses_to_start_without_a_model(tmp_path):
-    env = {**os.environ, "CFFGN_MODEL": str(tmp_path / "missing.onnx"), "PYTHONPATH": str(REPO)}
-    result = subprocess.run([sys.executable, "-m", "service"], cwd=REPO, env=env, capture_output=True, text=True,
+    env = {**os.environ, "CFFGN_MODEL": str(tmp_path / "missing.onnx"), "PYTHONPATH": str(REPO_ROOT)}
+    result = subprocess.run([sys.executable, "-m", "service"], cwd=REPO_ROOT, env=env, capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2
     assert "model file not found" in result.stderr and "Traceback" not in result.stderr
-    result = subprocess.run([sys.executable, "-m", "service"], cwd=REPO, env={**env, "PORT": "x"},
+    result = subprocess.run([sys.executable, "-m", "service"], cwd=REPO_ROOT, env={**env, "PORT": "x"},
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "PORT" in result.stderr

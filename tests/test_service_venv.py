@@ -10,20 +10,19 @@ import os
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-from tests.test_service_support import TEST_MODEL_ENV, build_controlled_model
+from tests.support.paths import REPO_ROOT
+from tests.support.service import TEST_MODEL_ENV, build_controlled_model
 
-REPO = Path(__file__).resolve().parent.parent
 SERVICE_TESTS = ["tests/test_service.py", "tests/test_service_live.py", "tests/test_service_openapi.py"]
 TEST_TOOLS = ("pytest", "httpx")
 
 
 def _pinned_test_tools() -> list[str]:
     """pytest and httpx at the versions requirements/dev.txt pins."""
-    lines = (REPO / "requirements" / "dev.txt").read_text().splitlines()
+    lines = (REPO_ROOT / "requirements" / "dev.txt").read_text().splitlines()
     pins = [line.strip() for line in lines if re.match(rf"^({'|'.join(TEST_TOOLS)})==", line.strip())]
     assert len(pins) == len(TEST_TOOLS), f"requirements/dev.txt must pin {TEST_TOOLS}, found {pins}"
     return pins
@@ -36,7 +35,7 @@ def test_service_tests_pass_in_a_venv_made_from_service_requirements_only(tmp_pa
     python = venv / "bin" / "python"
     install = subprocess.run(
         [str(python), "-m", "pip", "install", "-q", "--disable-pip-version-check",
-         "-r", str(REPO / "requirements" / "service.txt"), *_pinned_test_tools()],
+         "-r", str(REPO_ROOT / "requirements" / "service.txt"), *_pinned_test_tools()],
         capture_output=True, text=True, timeout=600,
     )
     assert install.returncode == 0, install.stdout + install.stderr
@@ -52,7 +51,7 @@ def test_service_tests_pass_in_a_venv_made_from_service_requirements_only(tmp_pa
     run = subprocess.run(
         [str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider", "-W", "ignore::DeprecationWarning",
          *SERVICE_TESTS],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=600,
+        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600,
     )
     assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-3000:]
     assert re.search(r"\d+ passed", run.stdout) and "failed" not in run.stdout.splitlines()[-1]

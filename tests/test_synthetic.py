@@ -15,8 +15,7 @@ from training.data.jacquard import JacquardDataset
 from training.synthetic import SceneConfig, generate_dataset, generate_scene, scene_seed
 from training.synthetic.__main__ import main
 from training.synthetic.writer import cornell_paths
-
-REPO = Path(__file__).resolve().parents[1]
+from tests.support.paths import REPO_ROOT
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +163,7 @@ def test_cli_writes_scenes_contact_sheet_and_progress(tmp_path):
     sheet = tmp_path / "sheet.png"
     run = subprocess.run([sys.executable, "-m", "training.synthetic", "--out", str(tmp_path / "data"), "--n", "2",
                           "--seed", "4", "--workers", "1", "--contact-sheet", str(sheet)],
-                         cwd=REPO, capture_output=True, text=True, timeout=120)
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert "2/2" in run.stderr  # tqdm's progress bar
     assert len(CornellDataset(tmp_path / "data")) == 2

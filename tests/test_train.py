@@ -13,8 +13,7 @@ from training.config import load_config
 from training.evaluate import main as evaluate_main
 from training.synthetic import generate_dataset
 from training.train import main as train_main
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.support.paths import REPO_ROOT
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +24,7 @@ def scenes(tmp_path_factory) -> Path:
 
 
 def _overrides(scenes: Path, out: Path, *extra: str) -> list[str]:
-    args = ["--config", str(ROOT / "training/configs/synthetic.toml"), "--set", f"data.0.root={scenes}",
+    args = ["--config", str(REPO_ROOT / "training/configs/synthetic.toml"), "--set", f"data.0.root={scenes}",
             "--set", f"out_dir={out}", "--set", "batch_size=4", "--set", "workers=0", "--set", "folds=5",
             "--set", "val_fraction=0.25"]
     for item in extra:
@@ -80,10 +79,10 @@ def test_bad_config_is_a_clear_error(tmp_path, capsys):
     assert train_main(["--config", str(tmp_path / "missing.toml")]) == 2
     assert "config file not found" in capsys.readouterr().err
     with pytest.raises(ValueError, match="split must be one of"):
-        load_config(ROOT / "training/configs/cornell.toml", ["split=diagonal"])
+        load_config(REPO_ROOT / "training/configs/cornell.toml", ["split=diagonal"])
     with pytest.raises(ValueError, match="unknown config keys"):
-        load_config(ROOT / "training/configs/cornell.toml", ["learning_rate=1"])
-    assert train_main(["--config", str(ROOT / "training/configs/cornell.toml"),
+        load_config(REPO_ROOT / "training/configs/cornell.toml", ["learning_rate=1"])
+    assert train_main(["--config", str(REPO_ROOT / "training/configs/cornell.toml"),
                        "--set", f"data.0.root={tmp_path / 'nowhere'}"]) == 2
     assert "not a folder" in capsys.readouterr().err
 
@@ -112,8 +111,8 @@ def test_two_process_ddp_on_cpu(scenes, tmp_path):
     # later raced with other tests).
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "training.train", *_overrides(scenes, out, "epochs=1")]
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO_ROOT))
+    done = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     (record,) = _log(out)
     assert record["val_n"] == 2  # validation shards of both ranks summed back
@@ -124,7 +123,7 @@ def test_ablation_trains_and_scores_each_variant(scenes, tmp_path):
     from training.ablation import main as ablation_main
 
     out = tmp_path / "ablation"
-    code = ablation_main(["--config", str(ROOT / "training/configs/synthetic.toml"), "--root", str(scenes),
+    code = ablation_main(["--config", str(REPO_ROOT / "training/configs/synthetic.toml"), "--root", str(scenes),
                           "--out", str(out), "--epochs", "1", "--variants", "baseline,cffgn",
                           "--set", "batch_size=4", "--set", "workers=0", "--set", "folds=5",
                           "--set", "val_fraction=0.25"])

@@ -45,16 +45,13 @@ from grasp.rectangle import Grasp
 from training.checkpoint import load_checkpoint
 from training.data.cornell import read_object_file
 from training.intervals import accuracy_summary, format_summary
+from training.model import count_parameters
 from training.predict import evaluate_items, to_maps
 from training.sources import fold_indices, open_source, test_dataset
 
 DATASETS = ("cornell", "jacquard", "synthetic")
 TOP_K = 5  # decoded peaks scored per image (top-k "any correct", k = 1..TOP_K)
 MISS_KINDS = ("far", "angle", "no grasp")
-
-
-def count_parameters(model: torch.nn.Module) -> int:
-    return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
 @torch.no_grad()

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from grasp.imageio import write_depth_tiff, write_rgb
+from grasp.overlay import draw_grasps
 from grasp.rectangle import Grasp
 from training.synthetic.scene import Scene
 
@@ -89,16 +90,6 @@ def write_jacquard(root, name: str, scene: Scene) -> dict[str, Path]:
 
 
 # ----------------------------------------------------------------------------- contact sheet
-def draw_grasps(rgb: np.ndarray, grasps: list[Grasp], thickness: int = 1) -> np.ndarray:
-    """RGB copy with each rectangle drawn: jaws green, opening edges red."""
-    out = np.ascontiguousarray(rgb.copy())
-    for g in grasps:
-        c = np.round(g.corners()).astype(np.int32)
-        for a, b, colour in ((0, 1, (255, 0, 0)), (2, 3, (255, 0, 0)), (1, 2, (0, 200, 0)), (3, 0, (0, 200, 0))):
-            cv2.line(out, tuple(int(v) for v in c[a]), tuple(int(v) for v in c[b]), colour, thickness, cv2.LINE_AA)
-    return out
-
-
 def depth_colour(depth: np.ndarray) -> np.ndarray:
     """Depth as a colour image (near = warm), holes black, stretched between its 2nd and 98th percentiles."""
     valid = np.isfinite(depth) & (depth > 0)
@@ -116,7 +107,7 @@ def contact_tile(scene: Scene, height: int = 240) -> np.ndarray:
     scale = height / scene.rgb.shape[0]
     size = (int(round(scene.rgb.shape[1] * scale)), height)
     small = cv2.resize(scene.rgb, size, interpolation=cv2.INTER_AREA)
-    with_grasps = draw_grasps(small, [g.scaled(scale) for g in scene.grasps])
+    with_grasps = draw_grasps(small, [g.scaled(scale) for g in scene.grasps], ranked=False)
     depth = cv2.resize(depth_colour(scene.depth), size, interpolation=cv2.INTER_NEAREST)
     return np.concatenate([small, with_grasps, depth], axis=1)
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from bench.models import ModelFile, cffgn_model
 from bench.scene import depth_png, rgb_png
+from tests.support.paths import REPO_ROOT
 
 MODEL_ENV = "CFFGN_RELIABILITY_MODEL"  # run these tests against another ONNX model (int8, a checkpoint's export)
 
@@ -41,6 +42,7 @@ def png_bytes(image: np.ndarray) -> bytes:
 
 
 def artifacts_dir() -> Path:
-    path = Path(__file__).resolve().parent / "artifacts"
+    """tests/artifacts/ (ignored by git): screenshots and logs worth keeping after a run."""
+    path = REPO_ROOT / "tests" / "artifacts"
     path.mkdir(exist_ok=True)
     return path
