@@ -1,83 +1,30 @@
-"""The page at GET / in a real headless Chromium (Debian's chromium + chromedriver, driven over
-the W3C WebDriver HTTP protocol with httpx): pick the bundled example or upload two files, wait for
-the drawing, check the table, the overlay and the heat maps against the API, save a screenshot
-under tests/artifacts/. Skips, saying why, where chromium or chromedriver is not installed
-(`make browser` installs them)."""
+"""The page at GET / in a real headless Chromium (Debian's chromium + chromedriver, driven with
+Selenium): pick the bundled example or upload two files, wait for the drawing, check the table, the
+overlay and the heat maps against the API, save a screenshot under tests/artifacts/. Skips, saying
+why, where chromium or chromedriver is not installed (`make browser` installs them)."""
 from __future__ import annotations
 
 import base64
 import shutil
-import subprocess
-import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from selenium import webdriver
+from selenium.webdriver.chrome.service import Service
+from selenium.webdriver.common.by import By
+from selenium.webdriver.support.ui import WebDriverWait
 
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
-from bench.server import ServerProcess, free_port
+from bench.server import ServerProcess
 from tests.support.reliability import artifacts_dir, service_model
 
 CHROMIUM = Path("/usr/bin/chromium")
-ELEMENT = "element-6066-11e4-a52e-4f735466cecf"  # the W3C key of an element reference
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
                   "--disable-dev-shm-usage", "--window-size=1400,1100"]
-
-
-class WebDriver:
-    """The few W3C WebDriver commands the test needs, over HTTP."""
-
-    def __init__(self, url: str, chromium: Path, profile: Path):
-        self.http = httpx.Client(base_url=url, timeout=60)
-        options = {"binary": str(chromium), "args": [*CHROMIUM_FLAGS, f"--user-data-dir={profile}"]}
-        answer = self._call("POST", "/session", {"capabilities": {"alwaysMatch": {
-            "browserName": "chrome", "goog:chromeOptions": options}}})
-        self.session = answer["sessionId"]
-
-    def _call(self, method: str, path: str, body: dict | None = None):
-        response = self.http.request(method, path, json=body)
-        value = response.json()["value"]
-        if response.status_code != 200:
-            raise AssertionError(f"WebDriver {method} {path}: {value.get('error')}: {value.get('message', '')[:500]}")
-        return value
-
-    def command(self, method: str, path: str, body: dict | None = None):
-        return self._call(method, f"/session/{self.session}{path}", body)
-
-    def open(self, url: str) -> None:
-        self.command("POST", "/url", {"url": url})
-
-    def find(self, css: str) -> str:
-        return self.command("POST", "/element", {"using": "css selector", "value": css})[ELEMENT]
-
-    def click(self, css: str) -> None:
-        self.command("POST", f"/element/{self.find(css)}/click", {})
-
-    def type_file(self, css: str, path: Path) -> None:
-        self.command("POST", f"/element/{self.find(css)}/value", {"text": str(path)})
-
-    def script(self, source: str, *args):
-        return self.command("POST", "/execute/sync", {"script": source, "args": list(args)})
-
-    def wait_for(self, source: str, timeout: float = 60.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            value = self.script(source)
-            if value:
-                return value
-            time.sleep(0.1)
-        raise AssertionError(f"timed out waiting for: {source}")
-
-    def screenshot(self, path: Path) -> None:
-        path.write_bytes(base64.b64decode(self.command("GET", "/screenshot")))
-
-    def quit(self) -> None:
-        try:
-            self.command("DELETE", "")
-        finally:
-            self.http.close()
+RESULT_TIMEOUT_S = 60
 
 
 @pytest.fixture(scope="module")
@@ -94,27 +41,26 @@ def browser(tmp_path_factory):
     if not CHROMIUM.is_file() or driver_binary is None:
         pytest.skip("needs Debian's chromium and chromedriver (`make browser`: apt-get install -y chromium "
                     "chromium-driver); not installed here")
-    port = free_port()
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for flag in [*CHROMIUM_FLAGS, f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}"]:
+        options.add_argument(flag)
     log = tmp_path_factory.mktemp("chromedriver") / "chromedriver.log"
-    with log.open("wb") as out:
-        process = subprocess.Popen([driver_binary, f"--port={port}"], stdout=out, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 20
-    while True:
-        try:
-            if httpx.get(url + "/status", timeout=2).json()["value"]["ready"]:
-                break
-        except (httpx.TransportError, ValueError, KeyError):
-            pass
-        if time.monotonic() > deadline or process.poll() is not None:
-            process.kill()
-            pytest.fail(f"chromedriver did not start: {log.read_text(errors='replace')[-1000:]}")
-        time.sleep(0.1)
-    driver = WebDriver(url, CHROMIUM, tmp_path_factory.mktemp("chromium-profile"))
+    # The driver is named, so Selenium never looks for (or downloads) one of its own.
+    driver = webdriver.Chrome(options=options, service=Service(driver_binary, log_output=str(log)))
+    driver.set_script_timeout(RESULT_TIMEOUT_S)
     yield driver
     driver.quit()
-    process.terminate()
-    process.wait(10)
+
+
+def _wait_for(driver, script: str):
+    """The script's value once it is truthy (polled), or fail after RESULT_TIMEOUT_S."""
+    return WebDriverWait(driver, RESULT_TIMEOUT_S, poll_frequency=0.1).until(
+        lambda d: d.execute_script(script), message=f"timed out waiting for: {script}")
+
+
+def _status(driver) -> str:
+    return driver.find_element(By.ID, "status").text
 
 
 RESULT_STATE = "const s = document.getElementById('status'); return ['done', 'error'].includes(s.className) && s.className;"
@@ -167,35 +113,35 @@ def _check_page(state: dict, expected: dict, server_url: str, width: int, height
 
 
 def test_the_bundled_example_is_detected_and_drawn(server, browser):
-    browser.open(server.url + "/")
-    assert browser.script("return document.title") == "CFFGN grasp detection"
-    browser.click("#example")
-    assert browser.wait_for(RESULT_STATE) == "done", browser.script("return document.getElementById('status').textContent")
-    state = browser.script(PAGE_STATE)
-    browser.screenshot(artifacts_dir() / "page-example.png")
+    browser.get(server.url + "/")
+    assert browser.title == "CFFGN grasp detection"
+    browser.find_element(By.ID, "example").click()
+    assert _wait_for(browser, RESULT_STATE) == "done", _status(browser)
+    state = browser.execute_script(PAGE_STATE)
+    browser.save_screenshot(str(artifacts_dir() / "page-example.png"))
     rgb, depth = (EXAMPLE_DIR / EXAMPLE_RGB).read_bytes(), (EXAMPLE_DIR / EXAMPLE_DEPTH).read_bytes()
     _check_page(state, _api_grasps(server, rgb, depth, top_k=5), server.url, 320, 240)
 
 
 def test_uploaded_files_are_detected_and_a_bad_upload_says_why(server, browser, tmp_path):
-    browser.open(server.url + "/")
+    browser.get(server.url + "/")
     rgb_path, depth_path = tmp_path / "rgb.png", tmp_path / "depth.png"
     rgb_path.write_bytes((EXAMPLE_DIR / EXAMPLE_RGB).read_bytes())
     depth_path.write_bytes((EXAMPLE_DIR / EXAMPLE_DEPTH).read_bytes())
-    browser.type_file("#rgb-file", rgb_path)
-    browser.type_file("#depth-file", depth_path)
-    browser.script("document.getElementById('top-k').value = '3'")
-    browser.click("#run")
-    assert browser.wait_for(RESULT_STATE) == "done"
-    state = browser.script(PAGE_STATE)
-    browser.screenshot(artifacts_dir() / "page-upload.png")
+    browser.find_element(By.ID, "rgb-file").send_keys(str(rgb_path))
+    browser.find_element(By.ID, "depth-file").send_keys(str(depth_path))
+    browser.execute_script("document.getElementById('top-k').value = '3'")
+    browser.find_element(By.ID, "run").click()
+    assert _wait_for(browser, RESULT_STATE) == "done", _status(browser)
+    state = browser.execute_script(PAGE_STATE)
+    browser.save_screenshot(str(artifacts_dir() / "page-upload.png"))
     _check_page(state, _api_grasps(server, rgb_path.read_bytes(), depth_path.read_bytes(), top_k=3), server.url, 320, 240)
 
     # The depth image as the colour image: the service's 422 message reaches the person.
-    browser.open(server.url + "/")
-    browser.type_file("#rgb-file", depth_path)
-    browser.type_file("#depth-file", depth_path)
-    browser.click("#run")
-    assert browser.wait_for(RESULT_STATE) == "error"
-    message = browser.script("return document.getElementById('status').textContent")
+    browser.get(server.url + "/")
+    browser.find_element(By.ID, "rgb-file").send_keys(str(depth_path))
+    browser.find_element(By.ID, "depth-file").send_keys(str(depth_path))
+    browser.find_element(By.ID, "run").click()
+    assert _wait_for(browser, RESULT_STATE) == "error", _status(browser)
+    message = browser.execute_script("return document.getElementById('status').textContent")
     assert "422 wrong_bit_depth" in message and "8-bit" in message, message
