@@ -88,13 +88,83 @@ def generate_scene(config: SceneConfig, seed) -> Scene:
 
 
 def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
+    """One draw, in the order it consumes ``rng``: camera, objects, background, shading, depth, grasps."""
     width, height = config.size
     camera = _sample_camera(rng, config.style, width, height)
     dirs = camera.ray_directions()
+    footprint = float(np.linalg.norm(camera.centre - _target(camera))) / camera.fx  # metres per pixel at the objects
+    tabletop = _build_tabletop(rng, config, camera, footprint)
+    view = _trace_view(rng, camera, dirs, tabletop)
+    rgb, colour, highlight = _shade(rng, camera, dirs, tabletop, view, footprint)
+    depth = _sense_depth(rng, config, camera, view, colour, highlight)
+    grasps, grasp_labels = _grasps(rng, config, camera, tabletop.grid, tabletop.heights, tabletop.parts, view.labels,
+                                   depth.perfect, depth.table)
+    return Scene(
+        rgb=rgb,
+        depth=(depth.sensor * depth.factor).astype(np.float32),
+        depth_perfect=(depth.perfect * depth.factor).astype(np.float32),
+        table_depth=(depth.table * depth.factor).astype(np.float32),
+        labels=view.labels,
+        grasps=grasps,
+        grasp_labels=grasp_labels,
+        kinds=[s.kind for s in tabletop.objects],
+        depth_kind=depth.kind,
+        camera=camera,
+    )
 
-    # ---------------------------------------------------------------- objects on a table grid
-    distance = float(np.linalg.norm(camera.centre - _target(camera)))
-    footprint = distance / camera.fx                        # metres per pixel at the objects
+
+@dataclass
+class _Tabletop:
+    """The placed objects as a height field over a patch of the table around the camera's target."""
+
+    target: np.ndarray       # world point where the optical axis meets the table
+    grid: Grid
+    heights: np.ndarray      # metres above the table per cell
+    owner: np.ndarray        # uint8 object label per cell, 0 = table
+    albedo: np.ndarray       # float32 RGB per cell
+    shine: list[float]       # specular strength per label (index 0: the table, none)
+    parts: list[list[tuple[slice, slice, np.ndarray]]]  # per object: grasp windows and part masks
+    objects: list[ObjectSpec]
+
+    @property
+    def top(self) -> float:
+        """Just above the tallest object: rays are marched from there down."""
+        return float(self.heights.max()) + 1e-3
+
+
+@dataclass
+class _View:
+    """What each pixel of the image sees."""
+
+    t: np.ndarray            # distance along the ray to the first surface
+    t_background: np.ndarray
+    surface: np.ndarray      # background surface ids (table 0, floor 1, board 2)
+    tex_uv: tuple[np.ndarray, np.ndarray]
+    labels: np.ndarray       # uint8 object label per pixel, 0 = background
+    box: tuple[slice, slice]  # the image box of the grid: objects and their shadows fall inside it
+    points: np.ndarray       # world points seen inside the box
+    grid_rows: np.ndarray    # their fractional grid cells, for cv2.remap
+    grid_cols: np.ndarray
+
+    @property
+    def box_is_empty(self) -> bool:
+        rows, cols = self.box
+        return not (rows.stop > rows.start and cols.stop > cols.start)
+
+
+@dataclass
+class _Depths:
+    """Depth along each ray before the range/z choice is applied (``factor``); NaN = no reading."""
+
+    sensor: np.ndarray
+    perfect: np.ndarray
+    table: np.ndarray
+    kind: str                # "range" or "z"
+    factor: np.ndarray | float
+
+
+def _build_tabletop(rng, config: SceneConfig, camera: Camera, footprint: float) -> _Tabletop:
+    """Sample the objects and rasterise them on a height grid; objects that would touch are left out."""
     specs, poses = _place_objects(rng, config, size_scale=1.3 if config.style == "jacquard" else 1.0)
     half = max(max(abs(p[0]) + s.radius, abs(p[1]) + s.radius) for s, p in zip(specs, poses)) + 0.03
     res = float(np.clip(0.6 * footprint, 3e-4, 2e-3))
@@ -141,17 +211,23 @@ def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
             m[i0 - gi0:i1 - gi0, j0 - gj0:j1 - gj0] = part
             padded.append((big[0], big[1], m))
         parts_of.append(padded)
-    top = float(heights.max()) + 1e-3
+    return _Tabletop(target, grid, heights, owner, albedo, shine_of, parts_of, kept)
 
-    # ---------------------------------------------------------------- background surfaces
-    t_bg, surface, tex_uv = _background(rng, camera, dirs, target)
+
+def _trace_view(rng, camera: Camera, dirs, tabletop: _Tabletop) -> _View:
+    """Intersect every ray with the background surfaces and the objects' height field."""
+    grid, heights, owner = tabletop.grid, tabletop.heights, tabletop.owner
+    height, width = dirs.shape[:2]
+    top = tabletop.top
+    t_bg, surface, tex_uv = _background(rng, camera, dirs, tabletop.target)
     t_obj = np.full(t_bg.shape, np.inf)
     cand = np.zeros((height, width), np.uint8)
     occ_i, occ_j = np.nonzero(heights > 0)
     if len(occ_i):
+        # Rays are marched only where an object's convex hull projects (a subsample of its cells).
         step = max(1, len(occ_i) // 4000)
         wx, wy = grid.world(occ_i[::step], occ_j[::step])
-        for label in range(1, len(kept) + 1):
+        for label in range(1, len(tabletop.objects) + 1):
             sel = owner[occ_i[::step], occ_j[::step]] == label
             if sel.sum() < 3:
                 continue
@@ -168,6 +244,7 @@ def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
     t = np.where(is_obj, t_obj, t_bg)
     # Objects and their shadows only appear inside the image box of the grid (up to the tallest
     # object): per-pixel object work is confined to it.
+    size, res = grid.size, grid.res
     corners = np.array([[grid.x0, grid.y0, 0], [grid.x0 + size * res, grid.y0, 0], [grid.x0, grid.y0 + size * res, 0],
                         [grid.x0 + size * res, grid.y0 + size * res, 0]], float)
     corners = np.concatenate([corners, corners + [0, 0, top]])
@@ -180,60 +257,54 @@ def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
     labels = np.zeros((height, width), np.uint8)
     if r1 > r0 and c1 > c0:
         labels[box] = np.where(is_obj[box], cv2.remap(owner, gjb, gib, cv2.INTER_NEAREST, borderValue=0), 0)
-    is_obj &= labels > 0
+    return _View(t, t_bg, surface, tex_uv, labels, box, points, gib, gjb)
 
-    # ---------------------------------------------------------------- shading
+
+def _shade(rng, camera: Camera, dirs, tabletop: _Tabletop, view: _View, footprint: float):
+    """Lambert shading with soft shadows and a specular highlight on the objects, through the camera:
+    ``(rgb, albedo per pixel, highlight per pixel)``."""
+    height, width = view.labels.shape
+    box, gib, gjb = view.box, view.grid_rows, view.grid_cols
     light = _light_direction(rng).astype(np.float32)
     ambient, strength = np.float32(rng.uniform(0.25, 0.6)), np.float32(rng.uniform(0.4, 0.9))
     # Background surfaces are flat: their Lambert term is one number per surface.
-    lambert = np.where(surface == 2, max(-light[1], 0.0), light[2]).astype(np.float32)
-    colour = _background_albedo(rng, surface, tex_uv, camera, footprint)
+    lambert = np.where(view.surface == 2, max(-light[1], 0.0), light[2]).astype(np.float32)
+    colour = _background_albedo(rng, view.surface, view.tex_uv, camera, footprint)
     spec = np.zeros((height, width), np.float32)
     shade_at = np.zeros((height, width), np.float32)
-    shadow = _shadow_map(heights, res, light)
-    if r1 > r0 and c1 > c0:
+    shadow = _shadow_map(tabletop.heights, tabletop.grid.res, light)
+    if not view.box_is_empty:
         shade_at[box] = cv2.remap(shadow, gjb, gib, cv2.INTER_LINEAR, borderValue=0.0)
-        obj = is_obj[box]
+        obj = view.labels[box] > 0
         if obj.any():
-            normals = normals_from_points(points)
+            normals = normals_from_points(view.points)
             lambert[box] = np.where(obj, np.clip(normals @ light, 0.0, 1.0), lambert[box])
-            obj_colour = cv2.remap(albedo, gjb, gib, cv2.INTER_LINEAR, borderValue=0)
+            obj_colour = cv2.remap(tabletop.albedo, gjb, gib, cv2.INTER_LINEAR, borderValue=0)
             colour[box] = np.where(obj[..., None], obj_colour, colour[box])
-            view = -dirs[box] / np.linalg.norm(dirs[box], axis=-1, keepdims=True)
-            half_vec = view + light
+            view_dir = -dirs[box] / np.linalg.norm(dirs[box], axis=-1, keepdims=True)
+            half_vec = view_dir + light
             half_vec /= np.linalg.norm(half_vec, axis=-1, keepdims=True)
-            shine = np.asarray(shine_of, np.float32)[labels[box]]
+            shine = np.asarray(tabletop.shine, np.float32)[view.labels[box]]
             spec[box] = shine * np.clip(np.sum(normals * half_vec, axis=-1), 0, 1) ** np.float32(rng.uniform(10, 60))
     tint = (1 + rng.normal(0, 0.05, 3)).astype(np.float32)
     brightness = np.float32(rng.uniform(0.6, 1.05) / (ambient + (1 - ambient) * light[2]))
     irradiance = (ambient + (1 - ambient) * lambert * (1 - strength * shade_at)) * brightness
     radiance = colour * irradiance[..., None] * tint + (spec * np.float32(rng.uniform(0.3, 0.9) * brightness))[..., None]
-    rgb = camera_rgb(rng, radiance)
+    return camera_rgb(rng, radiance), colour, spec
 
-    # ---------------------------------------------------------------- depth
+
+def _sense_depth(rng, config: SceneConfig, camera: Camera, view: _View, colour, highlight) -> _Depths:
+    """The noiseless depth, the table's and the sensor's (noise and holes from brightness and shine)."""
+    t, t_bg = view.t, view.t_background
     z_perfect = np.where(t < _FAR, t, np.nan)
     luma = colour @ np.array([0.299, 0.587, 0.114], np.float32)
     sensor = "kinect" if config.style == "cornell" else "stereo"
-    z_sensor = sensor_depth(rng, np.nan_to_num(z_perfect, nan=_FAR), luma, spec, sensor)
+    z_sensor = sensor_depth(rng, np.nan_to_num(z_perfect, nan=_FAR), luma, highlight, sensor)
     z_sensor[~np.isfinite(z_perfect)] = np.nan
     z_table = np.where(t_bg < _FAR, t_bg, np.nan)
     use_range = config.style == "cornell" and rng.random() < config.range_depth_prob
     factor = camera.range_factor() if use_range else 1.0
-
-    # ---------------------------------------------------------------- grasps
-    grasps, grasp_labels = _grasps(rng, config, camera, grid, heights, parts_of, labels, z_perfect, z_table)
-    return Scene(
-        rgb=rgb,
-        depth=(z_sensor * factor).astype(np.float32),
-        depth_perfect=(z_perfect * factor).astype(np.float32),
-        table_depth=(z_table * factor).astype(np.float32),
-        labels=labels,
-        grasps=grasps,
-        grasp_labels=grasp_labels,
-        kinds=[s.kind for s in kept],
-        depth_kind="range" if use_range else "z",
-        camera=camera,
-    )
+    return _Depths(z_sensor, z_perfect, z_table, "range" if use_range else "z", factor)
 
 
 # ============================================================================ sampling helpers
