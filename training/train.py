@@ -123,6 +123,7 @@ def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
 
 
 def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
+    """Train one model into ``cfg.out_dir``; the summary (best validation accuracy and its epoch)."""
     rt = rt or init_runtime()
     seed_everything(cfg.seed)
     out = Path(cfg.out_dir)
@@ -130,9 +131,74 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
         out.mkdir(parents=True, exist_ok=True)
 
     train_set, val_set, split_info = build_split_datasets(cfg)
+    for line in split_info:
+        _say(rt, f"data {line}")
+    loader, sampler = _train_loader(train_set, cfg, rt)  # before the model: its generator is seeded first
+
+    model = _initial_model(cfg).to(rt.device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=cfg.epochs)
+    state_path = out / "state.pt"
+    progress = {"epoch": 0, "best_accuracy": -1.0, "best_epoch": -1, "stale": 0}
+    if cfg.resume and state_path.exists():
+        progress = _load_state(state_path, model, optimiser, scheduler, rt.device)
+        _say(rt, f"resumed from {state_path} at epoch {progress['epoch']}")
+    net = torch.nn.parallel.DistributedDataParallel(model) if rt.distributed else model
+    precision = mixed_precision(cfg, rt.device)
+
+    for epoch in range(progress["epoch"], cfg.epochs):
+        started = time.perf_counter()
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        if hasattr(train_set, "set_epoch"):
+            train_set.set_epoch(epoch)  # per-epoch augmentation, deterministic by seed
+        train_loss = _train_one_epoch(net, loader, optimiser, precision, cfg, rt, f"epoch {epoch + 1}/{cfg.epochs}")
+        scheduler.step()
+        val_accuracy, val_n = accuracy_on(model, val_set, rt.device, batch_size=cfg.batch_size,
+                                          rank=rt.rank, world=rt.world)
+
+        improved = val_accuracy > progress["best_accuracy"]
+        progress["epoch"] = epoch + 1
+        if improved:
+            progress.update(best_accuracy=val_accuracy, best_epoch=epoch + 1, stale=0)
+        else:
+            progress["stale"] += 1
+        record = {
+            "epoch": epoch + 1,
+            "train_loss": round(train_loss, 6),
+            "val_accuracy": round(val_accuracy, 4),
+            "val_n": val_n,
+            "lr": scheduler.get_last_lr()[0],
+            "seconds": round(time.perf_counter() - started, 1),
+        }
+        if rt.main:
+            _write_checkpoints(out, cfg, model, {"metrics": record, "split": split_info}, improved)
+            _save_state(state_path, model, optimiser, scheduler, progress)
+            with (out / "metrics.jsonl").open("a") as fh:
+                fh.write(json.dumps(record) + "\n")
+        _say(rt, f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f} val_acc {val_accuracy:.3f} (n={val_n}) "
+                 f"best {progress['best_accuracy']:.3f}@{progress['best_epoch']} {record['seconds']}s")
+        if progress["stale"] >= cfg.patience:
+            _say(rt, f"early stop: no better validation accuracy for {cfg.patience} epochs")
+            break
+
+    summary = {"out_dir": str(out), "epochs_run": progress["epoch"], "best_accuracy": progress["best_accuracy"],
+               "best_epoch": progress["best_epoch"], "split": split_info}
     if rt.main:
-        for line in split_info:
-            print(f"data {line}", file=sys.stderr)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if rt.distributed:
+        dist.barrier()
+    return summary
+
+
+def _say(rt: Runtime, message: str) -> None:
+    """Progress on stderr, from rank 0 only (stdout carries the JSON summary)."""
+    if rt.main:
+        print(message, file=sys.stderr, flush=True)
+
+
+def _train_loader(train_set, cfg: TrainConfig, rt: Runtime) -> tuple[DataLoader, DistributedSampler | None]:
+    """Shuffled batches, seeded; under torchrun each rank draws its own shard."""
     sampler = DistributedSampler(train_set, rt.world, rt.rank, shuffle=True, seed=cfg.seed) if rt.distributed else None
     loader = DataLoader(
         train_set,
@@ -144,103 +210,73 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
         generator=torch.Generator().manual_seed(cfg.seed),
         persistent_workers=cfg.workers > 0,
     )
+    return loader, sampler
 
-    model = _initial_model(cfg).to(rt.device)
-    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=cfg.epochs)
-    state = {"epoch": 0, "best_accuracy": -1.0, "best_epoch": -1, "stale": 0}
 
-    state_path = out / "state.pt"
-    if cfg.resume and state_path.exists():
-        saved = torch.load(state_path, map_location=rt.device, weights_only=True)
-        model.load_state_dict(saved["model"])
-        optimiser.load_state_dict(saved["optimiser"])
-        scheduler.load_state_dict(saved["scheduler"])
-        state = saved["progress"]
-        torch.set_rng_state(saved["torch_rng"])
-        if rt.main:
-            print(f"resumed from {state_path} at epoch {state['epoch']}", file=sys.stderr)
+@dataclass
+class Precision:
+    """How the forward pass runs: autocast on CUDA when ``amp`` is on, float32 elsewhere."""
 
-    net = torch.nn.parallel.DistributedDataParallel(model) if rt.distributed else model
-    use_amp = cfg.amp and rt.device.type == "cuda"
-    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
-    log_path = out / "metrics.jsonl"
+    enabled: bool
+    dtype: torch.dtype
+    scaler: torch.amp.GradScaler  # loss scaling, needed by float16 only
 
-    for epoch in range(state["epoch"], cfg.epochs):
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        if hasattr(train_set, "set_epoch"):
-            train_set.set_epoch(epoch)  # per-epoch augmentation, deterministic by seed
-        net.train()
-        started = time.perf_counter()
-        total, count = 0.0, 0
-        limit = cfg.max_batches_per_epoch or len(loader)
-        bar = tqdm(loader, total=min(limit, len(loader)), desc=f"epoch {epoch + 1}/{cfg.epochs}",
-                   disable=not rt.main, leave=False, file=sys.stderr)
-        for step, (x, y, _) in enumerate(bar):
-            if step >= limit:
-                break
-            x, y = x.to(rt.device, non_blocking=True), y.to(rt.device, non_blocking=True)
-            with torch.autocast(rt.device.type, dtype=amp_dtype, enabled=use_amp):
-                loss = grasp_loss(net(x), y, cfg.loss, cfg.off_grasp_weight)
-            optimiser.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.unscale_(optimiser)
-            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
-            scaler.step(optimiser)
-            scaler.update()
-            total += loss.item() * len(x)
-            count += len(x)
-            bar.set_postfix(loss=f"{total / count:.4f}")
-        scheduler.step()
-        train_loss = _mean_over_ranks(total, count, rt)
 
-        val_accuracy, val_n = accuracy_on(model, val_set, rt.device, batch_size=cfg.batch_size,
-                                          rank=rt.rank, world=rt.world)
-        improved = val_accuracy > state["best_accuracy"]
-        state["epoch"] = epoch + 1
-        if improved:
-            state.update(best_accuracy=val_accuracy, best_epoch=epoch + 1, stale=0)
-        else:
-            state["stale"] += 1
-        record = {
-            "epoch": epoch + 1,
-            "train_loss": round(train_loss, 6),
-            "val_accuracy": round(val_accuracy, 4),
-            "val_n": val_n,
-            "lr": scheduler.get_last_lr()[0],
-            "seconds": round(time.perf_counter() - started, 1),
-        }
-        if rt.main:
-            meta = {"metrics": record, "split": split_info}
-            if improved:
-                save_checkpoint(out / "best", model, checkpoint_config(cfg, meta))
-            save_checkpoint(out / "last", model, checkpoint_config(cfg, meta))
-            if cfg.keep_every_epoch:
-                save_checkpoint(out / f"epoch{epoch + 1}", model, checkpoint_config(cfg, meta))
-            torch.save(
-                {"model": model.state_dict(), "optimiser": optimiser.state_dict(),
-                 "scheduler": scheduler.state_dict(), "progress": state, "torch_rng": torch.get_rng_state()},
-                state_path,
-            )
-            with log_path.open("a") as fh:
-                fh.write(json.dumps(record) + "\n")
-            print(f"epoch {epoch + 1}/{cfg.epochs} loss {train_loss:.4f} val_acc {val_accuracy:.3f} "
-                  f"(n={val_n}) best {state['best_accuracy']:.3f}@{state['best_epoch']} "
-                  f"{record['seconds']}s", file=sys.stderr, flush=True)
-        if state["stale"] >= cfg.patience:
-            if rt.main:
-                print(f"early stop: no better validation accuracy for {cfg.patience} epochs", file=sys.stderr)
+def mixed_precision(cfg: TrainConfig, device: torch.device) -> Precision:
+    enabled = cfg.amp and device.type == "cuda"
+    dtype = torch.bfloat16 if enabled and torch.cuda.is_bf16_supported() else torch.float16
+    return Precision(enabled, dtype, torch.amp.GradScaler("cuda", enabled=enabled and dtype == torch.float16))
+
+
+def _train_one_epoch(net: torch.nn.Module, loader: DataLoader, optimiser, precision: Precision, cfg: TrainConfig,
+                     rt: Runtime, title: str) -> float:
+    """One pass over the loader (at most ``max_batches_per_epoch`` batches); the mean loss over all ranks."""
+    net.train()
+    total, count = 0.0, 0
+    limit = cfg.max_batches_per_epoch or len(loader)
+    bar = tqdm(loader, total=min(limit, len(loader)), desc=title, disable=not rt.main, leave=False, file=sys.stderr)
+    for step, (x, y, _) in enumerate(bar):
+        if step >= limit:
             break
+        x, y = x.to(rt.device, non_blocking=True), y.to(rt.device, non_blocking=True)
+        with torch.autocast(rt.device.type, dtype=precision.dtype, enabled=precision.enabled):
+            loss = grasp_loss(net(x), y, cfg.loss, cfg.off_grasp_weight)
+        optimiser.zero_grad(set_to_none=True)
+        precision.scaler.scale(loss).backward()
+        precision.scaler.unscale_(optimiser)
+        torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+        precision.scaler.step(optimiser)
+        precision.scaler.update()
+        total += loss.item() * len(x)
+        count += len(x)
+        bar.set_postfix(loss=f"{total / count:.4f}")
+    return _mean_over_ranks(total, count, rt)
 
-    summary = {"out_dir": str(out), "epochs_run": state["epoch"], "best_accuracy": state["best_accuracy"],
-               "best_epoch": state["best_epoch"], "split": split_info}
-    if rt.main:
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    if rt.distributed:
-        dist.barrier()
-    return summary
+
+def _write_checkpoints(out: Path, cfg: TrainConfig, model: torch.nn.Module, meta: dict, improved: bool) -> None:
+    """last (always), best (when validation improved), epoch<N> (with ``keep_every_epoch``)."""
+    config = checkpoint_config(cfg, meta)
+    if improved:
+        save_checkpoint(out / "best", model, config)
+    save_checkpoint(out / "last", model, config)
+    if cfg.keep_every_epoch:
+        save_checkpoint(out / f"epoch{meta['metrics']['epoch']}", model, config)
+
+
+def _save_state(path: Path, model, optimiser, scheduler, progress: dict) -> None:
+    """Everything --resume needs to go on as if never stopped, the torch RNG included."""
+    torch.save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "scheduler": scheduler.state_dict(),
+                "progress": progress, "torch_rng": torch.get_rng_state()}, path)
+
+
+def _load_state(path: Path, model, optimiser, scheduler, device: torch.device) -> dict:
+    """Restore what ``_save_state`` wrote; the progress (epochs done, best so far)."""
+    saved = torch.load(path, map_location=device, weights_only=True)
+    model.load_state_dict(saved["model"])
+    optimiser.load_state_dict(saved["optimiser"])
+    scheduler.load_state_dict(saved["scheduler"])
+    torch.set_rng_state(saved["torch_rng"])
+    return saved["progress"]
 
 
 def _mean_over_ranks(total: float, count: int, rt: Runtime) -> float:
