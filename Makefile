@@ -32,7 +32,7 @@ test: $(DEV_STAMP)
 serve: $(SERVICE_STAMP)
 	HOST=$(HOST) PORT=$(PORT) $(BIN)/python -m service
 
-# ----------------------------------------------------------------- export, OpenAPI, Docker (the service's issue)
+# ----------------------------------------------------------------- export, OpenAPI, Docker
 WEIGHTS ?= models/cffgn-synthetic.pt
 ONNX    ?= models/cffgn-synthetic.onnx
 IMAGE   ?= cffgn-service:latest
@@ -101,7 +101,7 @@ finetune: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config training/configs/finetune.toml --set data.0.root=$(ROOT) \
 		$(foreach s,$(SET),--set $(s))
 
-# ----------------------------------------------------------------- benchmarks, reliability, the page's browser (issue 6)
+# ----------------------------------------------------------------- benchmarks, reliability, the page's browser
 .PHONY: bench bench-quick reliability browser
 
 # Model only, pipeline stages and HTTP end to end; tables on the terminal, bench/results/bench-full.{json,png}.

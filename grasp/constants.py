@@ -1,4 +1,4 @@
-"""Constants shared by training, export and the service (one definition each, see SPEC.md).
+"""Constants shared by training, export and the service (one definition each; stated in docs/conventions.md).
 
 WIDTH_SCALE: the width output map is the gripper opening in pixels divided by this.
 CHANNELS: the order of the network's input channels.
@@ -11,10 +11,10 @@ CHANNELS = ("depth", "r", "g", "b")
 SIZE_MULTIPLE = 32
 CROP_SIZE = 224
 
-# Rectangle metric thresholds (SPEC "Evaluation").
+# Rectangle metric thresholds (docs/conventions.md, "Evaluation").
 IOU_THRESHOLD = 0.25
 ANGLE_THRESHOLD_DEG = 30.0
 
-# Decoding defaults (SPEC "Output maps", at 224 x 224).
+# Decoding defaults (docs/conventions.md, "Output maps", at 224 x 224).
 DECODE_MIN_DISTANCE = 20
 DECODE_THRESHOLD = 0.2

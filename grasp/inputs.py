@@ -1,4 +1,4 @@
-"""The network input (SPEC "Input tensor"): one function, used by training and by the service.
+"""The network input (docs/conventions.md, "Input tensor"): one function, used by training and by the service.
 
 ``make_input(rgb, depth)`` returns float32 ``4 x H x W`` with channels depth, R, G, B:
 

@@ -1,4 +1,4 @@
-"""The rectangle metric (SPEC "Evaluation").
+"""The rectangle metric (docs/conventions.md, "Evaluation").
 
 A predicted grasp matches a ground-truth rectangle when their angles differ (modulo pi) by less
 than 30 degrees and the IoU of the exact rotated rectangles is above 0.25. Ground-truth rectangles

@@ -1,4 +1,4 @@
-"""The grasp rectangle (SPEC "Grasp rectangle").
+"""The grasp rectangle (docs/conventions.md, "Grasp rectangle").
 
 A grasp is ``(x, y, angle, length, width, quality)`` in pixels of the image it refers to:
 

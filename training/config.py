@@ -29,7 +29,7 @@ class TrainConfig:
     data: list[DataSource] = field(default_factory=list)
     out_dir: str = "runs/cffgn"
     seed: int = 0
-    # Splits (SPEC.md): the test fold is held out entirely; validation is carved from the rest.
+    # Splits (docs/conventions.md, "Evaluation"): the test fold is held out entirely; validation is carved from the rest.
     split: str = "image"  # image | object | none (train on everything but the validation subset)
     folds: int = 5
     fold: int = 0

@@ -1,4 +1,4 @@
-"""Evaluate trained weights under the rectangle metric (SPEC.md) and write the paper-style report.
+"""Evaluate trained weights under the rectangle metric (docs/conventions.md) and write the paper-style report.
 
     python -m training.evaluate --weights runs/cornell-image --dataset cornell --root DIR --split image
     python -m training.evaluate --weights models/cffgn-synthetic.pt --dataset jacquard --root DIR --all

@@ -1,6 +1,6 @@
 """From the config's data sources to the torch datasets that training and evaluation iterate.
 
-Each source is a GraspDataset (training/data/); the split (SPEC.md) is made per source with the
+Each source is a GraspDataset (training/data/); the split (docs/conventions.md, "Evaluation") is made per source with the
 run's seed, so a checkpoint's config is enough to find its test fold again. Cornell-format data
 (Cornell itself and the synthetic scenes) is cropped 224 x 224 around the ground truth; Jacquard
 images are resized whole.

@@ -5,7 +5,7 @@
 
 Writes into `out_dir`: best.pt/.json and last.pt/.json (state_dict + config, see
 training/checkpoint.py; with `keep_every_epoch`, epoch<N>.pt/.json too), state.pt (optimiser, scheduler and progress, for --resume) and
-metrics.jsonl (one line per epoch). Validation accuracy is the rectangle metric (SPEC.md) on the
+metrics.jsonl (one line per epoch). Validation accuracy is the rectangle metric (docs/conventions.md) on the
 top-1 grasp of a validation subset carved from the training folds; the test fold is never seen.
 
 Loss: smooth L1 (Huber, beta 1) on each of the four maps, averaged over pixels and summed over

@@ -1,4 +1,4 @@
-"""Five-fold splits (SPEC "Evaluation"): image-wise and object-wise, validation carved from training.
+"""Five-fold splits (the protocol of docs/conventions.md, "Evaluation"): image-wise and object-wise, validation carved from training.
 
 * image-wise: a seeded shuffle of the images into ``folds`` near-equal folds;
 * object-wise: a seeded shuffle of the objects, each object's images in one fold (objects are

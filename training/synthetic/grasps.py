@@ -18,7 +18,7 @@ class GripperSpec:
     """The gripper the labels are made for."""
 
     max_opening_m: float = 0.11       # jaws' stroke
-    max_opening_px: float = 150.0     # at 640 px image width (the SPEC's width scale)
+    max_opening_px: float = 150.0     # at 640 px image width (the width map's scale, WIDTH_SCALE)
     jaw_px: tuple[float, float] = (18.0, 32.0)   # Cornell's jaw sizes (measured 21-37 px)
     friction_deg: float = 20.0        # half angle of the antipodal cone
     extra_scale: tuple[float, float] = (1.05, 1.2)       # opening = chord * this + extra_m
