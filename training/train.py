@@ -133,7 +133,7 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
     train_set, val_set, split_info = build_split_datasets(cfg)
     for line in split_info:
         _say(rt, f"data {line}")
-    loader, sampler = _train_loader(train_set, cfg, rt)  # before the model: its generator is seeded first
+    loader, sampler = _train_loader(train_set, cfg, rt)
 
     model = _initial_model(cfg).to(rt.device)
     optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
