@@ -18,6 +18,8 @@ from grasp.checks import GRIPPER_LIMITS, Gripper
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_MODEL = REPO_ROOT / "models" / "cffgn-synthetic.onnx"
+if not DEFAULT_MODEL.is_file():  # an installed package carries it in service/models/ (pyproject.toml)
+    DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / DEFAULT_MODEL.name
 
 # Environment variable -> field name.
 ENVIRONMENT = {
