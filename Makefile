@@ -20,7 +20,7 @@ $(SERVICE_STAMP): requirements/service.txt | $(BIN)/python
 	touch $@
 
 # Everything: training, export, benchmarks, tests.
-$(DEV_STAMP): requirements/service.txt requirements/dev.txt | $(BIN)/python
+$(DEV_STAMP): $(wildcard requirements/*.txt) | $(BIN)/python
 	$(BIN)/pip install -q -r requirements/dev.txt
 	touch $@ $(SERVICE_STAMP)
 

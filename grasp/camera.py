@@ -10,12 +10,23 @@ a positive rotation about +z turns +x toward +y (down), i.e. clockwise as seen. 
 ``yaw = -grasp.angle`` (in ``(-pi/2, pi/2]``; the gripper is symmetric under a half turn).
 
 Quaternions are ``(x, y, z, w)`` (the ROS order), unit length, with ``w >= 0``.
+
+Lens distortion (``CameraModel``): the pixel is first undistorted to normalised coordinates
+``(x', y')`` and the point is ``(x' z, y' z, z)``; without distortion that is the formula above.
+Models, by the names the drivers use: ROS ``CameraInfo``'s ``plumb_bob`` and ``rational_polynomial``
+(OpenCV's k1 k2 p1 p2 [k3 [k4 k5 k6]]) and ``equidistant`` (OpenCV's fisheye k1..k4); RealSense's
+``brown_conrady`` (= plumb_bob), ``kannala_brandt4`` (= equidistant) and ``inverse_brown_conrady``
+(its coefficients map distorted to undistorted coordinates directly, as librealsense deprojects).
 """
 from __future__ import annotations
 
+import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 from grasp.rectangle import Grasp
@@ -52,6 +63,207 @@ class Intrinsics:
         if not (sx > 0 and sy > 0):
             raise ValueError(f"scale factors must be > 0, got {sx}, {sy}")
         return Intrinsics(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
+
+
+# Distortion model -> how many coefficients it takes; names as ROS and librealsense write them.
+DISTORTION_COEFFICIENTS = {
+    "none": (0,),
+    "plumb_bob": (4, 5),
+    "rational_polynomial": (8,),
+    "equidistant": (4,),
+    "inverse_brown_conrady": (5,),
+}
+# RealSense's rs2_distortion names for the same models.
+REALSENSE_MODELS = {"none": "none", "brown_conrady": "plumb_bob", "kannala_brandt4": "equidistant",
+                    "inverse_brown_conrady": "inverse_brown_conrady"}
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)  # OpenCV's default stops at 5
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Intrinsics with lens distortion, as a camera driver describes the images it publishes.
+
+    ``width``/``height`` (0: not given) and ``frame_id`` are what a ROS ``CameraInfo`` carries.
+    """
+
+    intrinsics: Intrinsics
+    distortion_model: str = "none"
+    coefficients: tuple[float, ...] = ()
+    width: int = 0
+    height: int = 0
+    frame_id: str = ""
+
+    def __post_init__(self) -> None:
+        model = str(self.distortion_model).strip().lower() or "none"
+        if model not in DISTORTION_COEFFICIENTS:
+            raise ValueError(f"unsupported distortion model {self.distortion_model!r}; "
+                             f"supported: {', '.join(DISTORTION_COEFFICIENTS)}")
+        coefficients = _finite_numbers(self.coefficients, "distortion coefficients")
+        if not any(coefficients):
+            model, coefficients = "none", ()  # drivers write five zeros for an undistorted image
+        elif len(coefficients) not in DISTORTION_COEFFICIENTS[model]:
+            raise ValueError(f"distortion model {model} takes {' or '.join(map(str, DISTORTION_COEFFICIENTS[model]))} "
+                             f"coefficients, got {len(coefficients)}")
+        object.__setattr__(self, "distortion_model", model)
+        object.__setattr__(self, "coefficients", coefficients)
+        for name in ("width", "height"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"camera {name} must be >= 0, got {getattr(self, name)}")
+            object.__setattr__(self, name, int(getattr(self, name)))
+
+    @property
+    def distorted(self) -> bool:
+        return self.distortion_model != "none"
+
+    def matrix(self) -> np.ndarray:
+        k = self.intrinsics
+        return np.array([[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])
+
+    def normalised(self, pixels) -> np.ndarray:
+        """Undistorted normalised coordinates ``(x', y')`` (N x 2) of pixels ``(u, v)`` (N x 2)."""
+        uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        k = self.intrinsics
+        plain = np.column_stack(((uv[:, 0] - k.cx) / k.fx, (uv[:, 1] - k.cy) / k.fy))
+        if self.distortion_model == "none":
+            return plain
+        c = self.coefficients
+        if self.distortion_model == "inverse_brown_conrady":
+            x, y = plain[:, 0], plain[:, 1]
+            r2 = x * x + y * y
+            radial = 1 + c[0] * r2 + c[1] * r2 * r2 + c[4] * r2 * r2 * r2
+            return np.column_stack((x * radial + 2 * c[2] * x * y + c[3] * (r2 + 2 * x * x),
+                                    y * radial + 2 * c[3] * x * y + c[2] * (r2 + 2 * y * y)))
+        points = uv.reshape(-1, 1, 2)
+        if self.distortion_model == "equidistant":
+            out = cv2.fisheye.undistortPoints(points, self.matrix(), np.array(c), criteria=UNDISTORT_CRITERIA)
+        else:
+            out = cv2.undistortPoints(points, self.matrix(), np.array(c), criteria=UNDISTORT_CRITERIA)
+        return out.reshape(-1, 2).astype(np.float64)
+
+    def point(self, u: float, v: float, z: float) -> tuple[float, float, float]:
+        """The point in metres (optical frame) seen at pixel ``(u, v)`` at depth ``z``."""
+        x, y = self.normalised([[u, v]])[0]
+        return float(x * z), float(y * z), float(z)
+
+    def check_image_size(self, width: int, height: int) -> None:
+        """ValueError where the camera describes images of another size (it would misplace every grasp)."""
+        if self.width and self.height and (self.width, self.height) != (width, height):
+            raise ValueError(f"the camera info is for {self.width} x {self.height} images but the image is "
+                             f"{width} x {height} (width x height)")
+
+    @classmethod
+    def from_camera_info(cls, info) -> "CameraModel":
+        """From a ROS ``sensor_msgs/CameraInfo``: the message (ROS 2 fields ``k``, ``d``...), its dict,
+        or a ``camera_info`` YAML/JSON file's mapping (``camera_matrix``, ``distortion_coefficients``...).
+
+        The intrinsics are K's and the coefficients D's: those of the raw image, as the driver sends it.
+        """
+        matrix = _first(info, "k", "K", "camera_matrix")
+        if matrix is None:
+            raise ValueError("camera info has no camera matrix (k, K or camera_matrix)")
+        k = _finite_numbers(_data(matrix), "camera matrix K")
+        if len(k) != 9:
+            raise ValueError(f"camera matrix K must have 9 numbers (row-major 3 x 3), got {len(k)}")
+        if k[1] != 0 or k[3] != 0 or k[6:] != (0.0, 0.0, 1.0):
+            raise ValueError(f"camera matrix K must be [fx 0 cx; 0 fy cy; 0 0 1], got {list(k)}")
+        header = _first(info, "header")
+        frame_id = _first(header, "frame_id") if header is not None else None
+        return cls(
+            Intrinsics(k[0], k[4], k[2], k[5]),
+            distortion_model=_first(info, "distortion_model") or "none",
+            coefficients=_data(_first(info, "d", "D", "distortion_coefficients") or ()),
+            width=_whole(_first(info, "width", "image_width") or 0, "width"),
+            height=_whole(_first(info, "height", "image_height") or 0, "height"),
+            frame_id=str(frame_id or _first(info, "frame_id", "camera_name") or ""),
+        )
+
+    @classmethod
+    def from_realsense(cls, intrinsics) -> "CameraModel":
+        """From pyrealsense2's ``rs.intrinsics`` (or a mapping of its fields: width, height, ppx, ppy,
+        fx, fy, model, coeffs); ``model`` as ``rs.distortion`` or its name."""
+        fields = {name: _first(intrinsics, name) for name in ("fx", "fy", "ppx", "ppy", "width", "height", "model",
+                                                               "coeffs")}
+        missing = [name for name in ("fx", "fy", "ppx", "ppy") if fields[name] is None]
+        if missing:
+            raise ValueError(f"RealSense intrinsics need fx, fy, ppx, ppy; missing {', '.join(missing)}")
+        name = str(fields["model"] or "none").rsplit(".", 1)[-1].lower()  # "distortion.brown_conrady" -> its name
+        if name not in REALSENSE_MODELS:
+            raise ValueError(f"RealSense distortion model {fields['model']!r} cannot be undone per pixel; "
+                             f"supported: {', '.join(REALSENSE_MODELS)}")
+        coefficients = _finite_numbers(fields["coeffs"] or (), "RealSense coeffs")
+        if REALSENSE_MODELS[name] == "equidistant":
+            coefficients = coefficients[:4]  # librealsense keeps five, the fifth unused
+        return cls(Intrinsics(fields["fx"], fields["fy"], fields["ppx"], fields["ppy"]),
+                   distortion_model=REALSENSE_MODELS[name], coefficients=coefficients,
+                   width=_whole(fields["width"] or 0, "width"), height=_whole(fields["height"] or 0, "height"))
+
+    @classmethod
+    def from_mapping(cls, values: Mapping) -> "CameraModel":
+        """A ROS camera info, RealSense intrinsics or plain ``fx``, ``fy``, ``cx``, ``cy``, told apart by their keys."""
+        if not isinstance(values, Mapping):
+            raise ValueError(f"camera description must be a mapping of fields, got {type(values).__name__}")
+        if any(key in values for key in ("k", "K", "camera_matrix")):
+            return cls.from_camera_info(values)
+        if "ppx" in values or "coeffs" in values:
+            return cls.from_realsense(values)
+        if all(key in values for key in ("fx", "fy", "cx", "cy")):
+            return cls(Intrinsics(values["fx"], values["fy"], values["cx"], values["cy"]))
+        raise ValueError("camera description not recognised: expected a ROS camera info (camera_matrix or k), "
+                         f"RealSense intrinsics (fx, fy, ppx, ppy) or fx, fy, cx, cy; got keys {sorted(values)}")
+
+    @classmethod
+    def from_file(cls, path: Path | str) -> "CameraModel":
+        """A ``camera_info`` YAML (as camera_calibration writes it) or JSON file; ValueError naming what is wrong."""
+        import yaml  # the installed package's dependency; the service never reads camera files
+
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as error:
+            raise ValueError(f"cannot read camera file {path}: {error}") from None
+        try:
+            values = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+        except (ValueError, yaml.YAMLError) as error:
+            raise ValueError(f"camera file {path} is not valid {'JSON' if path.suffix.lower() == '.json' else 'YAML'}: "
+                             f"{str(error).splitlines()[0]}") from None
+        try:
+            return cls.from_mapping(values)
+        except (ValueError, TypeError) as error:
+            raise ValueError(f"camera file {path}: {error}") from None
+
+
+def _first(source, *names):
+    """The first of ``names`` that ``source`` (a mapping or a message object) has, else None."""
+    for name in names:
+        value = source.get(name) if isinstance(source, Mapping) else getattr(source, name, None)
+        if value is not None:
+            return value
+    return None
+
+
+def _data(value):
+    """``{rows, cols, data}`` (camera_info YAML) to its data; lists and arrays as they are."""
+    return value.get("data", ()) if isinstance(value, Mapping) else value
+
+
+def _finite_numbers(values, name: str) -> tuple[float, ...]:
+    try:
+        numbers = tuple(float(v) for v in np.asarray(values, dtype=object).ravel())
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numbers, got {values!r}") from None
+    if not all(math.isfinite(n) for n in numbers):
+        raise ValueError(f"{name} must be finite, got {list(numbers)}")
+    return numbers
+
+
+def _whole(value, name: str) -> int:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"camera {name} must be a whole number of pixels, got {value!r}") from None
+    if not number.is_integer():
+        raise ValueError(f"camera {name} must be a whole number of pixels, got {value!r}")
+    return int(number)
 
 
 @dataclass(frozen=True)

@@ -1,66 +1,332 @@
-"""`python -m service.client RGB DEPTH --url URL [--fx .. --fy .. --cx .. --cy ..] [--save overlay.png]`
+"""The Python SDK of the grasp service, and `python -m service.client RGB DEPTH --url URL ...`.
 
-Sends one RGB-D pair to a running grasp service, prints the grasps, and optionally saves the
-image with the grasps drawn. Standard library (urllib) plus numpy and OpenCV only.
+    client = GraspClient("http://127.0.0.1:8000")
+    grasps = client.detect(rgb, depth, camera=CameraModel.from_file("camera_info.yaml"), top_k=3)
+
+``rgb`` is uint8 H x W x 3 in RGB order, ``depth`` float metres or uint16 (x ``depth_scale``,
+default 0.001). ``camera``: a ``grasp.camera.CameraModel`` (its lens distortion is applied to the
+returned camera and base poses), ``Intrinsics`` or a mapping ``CameraModel.from_mapping`` reads.
+Grasps come back as the service's own ``GraspResult`` models; failures raise ``GraspServiceError``
+subclasses carrying the service's error code and HTTP status. ``AsyncGraspClient`` is the same for
+asyncio. The frames go as PNG and 16-bit PNG / .npy, or as raw pixels where the server takes them.
 """
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
-import urllib.error
-import urllib.parse
-import urllib.request
-import uuid
+from collections.abc import Mapping
 from pathlib import Path
 
 import cv2
+import httpx
+import numpy as np
 
+from grasp.camera import CameraModel, Intrinsics, camera_pose_to_base
 from grasp.rectangle import Grasp
 from service.overlay import draw_grasps
+from service.schemas import BasePose, GraspResponse, GraspResult, parse_transform
+
+API_KEY_HEADER = "X-API-Key"
+DEFAULT_TIMEOUT = 30.0
+PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # lossless either way; level 1 is several times quicker
 
 
-def multipart(files: dict[str, tuple[str, bytes]]) -> tuple[bytes, str]:
-    """A multipart/form-data body and its Content-Type."""
-    boundary = uuid.uuid4().hex
-    chunks = []
-    for field, (filename, content) in files.items():
-        chunks.append(
-            f'--{boundary}\r\nContent-Disposition: form-data; name="{field}"; filename="{filename}"\r\n'
-            "Content-Type: application/octet-stream\r\n\r\n".encode()
-        )
-        chunks.append(content)
-        chunks.append(b"\r\n")
-    chunks.append(f"--{boundary}--\r\n".encode())
-    return b"".join(chunks), f"multipart/form-data; boundary={boundary}"
+# ----------------------------------------------------------------- errors
+class GraspServiceError(RuntimeError):
+    """A request failed: ``status`` (HTTP, None where no answer came), ``code`` (the service's
+    ``error`` field, or ``unreachable``/``timeout``/``http_<status>``), ``detail`` (for a person)."""
+
+    def __init__(self, status: int | None, code: str, detail: str):
+        where = f"the service answered {status}" if status is not None else "no answer"
+        super().__init__(f"{where}: {code}: {detail}")
+        self.status = status
+        self.code = code
+        self.detail = detail
+
+
+class ServiceUnreachable(GraspServiceError):
+    """No connection to the service."""
+
+
+class ServiceTimeout(GraspServiceError):
+    """The service did not answer within the client's timeout."""
+
+
+class RequestRejected(GraspServiceError):
+    """4xx: the request is wrong (bad image, parameter, size...); sending it again will not help."""
+
+
+class Unauthorized(RequestRejected):
+    """401: the service needs a valid API key."""
+
+
+class ServiceBusy(GraspServiceError):
+    """503 / 429: not ready or overloaded; worth retrying later."""
+
+
+class ServerError(GraspServiceError):
+    """Another 5xx: a fault of the service."""
+
+
+def error_for(status: int, body: bytes) -> GraspServiceError:
+    """The typed error of an HTTP failure, from the service's ``{"error": CODE, "detail": ...}`` body."""
+    try:
+        message = json.loads(body)
+        code, detail = str(message["error"]), str(message.get("detail", ""))
+    except (ValueError, KeyError, TypeError):
+        code, detail = f"http_{status}", body[:200].decode("utf-8", "replace")
+    if status == 401:
+        kind = Unauthorized
+    elif status in (429, 503):
+        kind = ServiceBusy
+    elif 400 <= status < 500:
+        kind = RequestRejected
+    else:
+        kind = ServerError
+    return kind(status, code, detail)
+
+
+# ----------------------------------------------------------------- building a request, reading the answer
+def as_camera(camera) -> CameraModel | None:
+    if camera is None or isinstance(camera, CameraModel):
+        return camera
+    if isinstance(camera, Intrinsics):
+        return CameraModel(camera)
+    if isinstance(camera, Mapping):
+        return CameraModel.from_mapping(camera)
+    raise TypeError(f"camera must be a CameraModel, Intrinsics or a mapping, got {type(camera).__name__}")
+
+
+def checked_frames(rgb, depth) -> tuple[np.ndarray, np.ndarray]:
+    rgb, depth = np.asarray(rgb), np.asarray(depth)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be uint8 H x W x 3 (RGB order), got {rgb.dtype} {rgb.shape}")
+    if depth.ndim != 2 or not (depth.dtype == np.uint16 or np.issubdtype(depth.dtype, np.floating)):
+        raise ValueError(f"depth must be H x W float metres or uint16, got {depth.dtype} {depth.shape}")
+    if rgb.shape[:2] != depth.shape:
+        raise ValueError(f"rgb is {rgb.shape[1]} x {rgb.shape[0]} but depth is {depth.shape[1]} x {depth.shape[0]}")
+    return rgb, depth
+
+
+def encoded_frames(rgb: np.ndarray, depth: np.ndarray) -> tuple[bytes, bytes]:
+    """PNG of the colour image; 16-bit PNG (uint16 depth) or .npy float32 metres: what POST /grasp decodes."""
+    ok, rgb_png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), PNG_FAST)
+    if not ok:
+        raise ValueError("cv2 could not encode the colour image as PNG")
+    if depth.dtype == np.uint16:
+        ok, depth_png = cv2.imencode(".png", depth, PNG_FAST)
+        if not ok:
+            raise ValueError("cv2 could not encode the depth as a 16-bit PNG")
+        return rgb_png.tobytes(), depth_png.tobytes()
+    buffer = io.BytesIO()
+    np.save(buffer, np.ascontiguousarray(depth, dtype=np.float32))
+    return rgb_png.tobytes(), buffer.getvalue()
+
+
+def raw_frames(rgb: np.ndarray, depth: np.ndarray) -> tuple[bytes, bytes, dict]:
+    """The bare pixels (row-major) and the parameters that describe them."""
+    depth_encoding = "16UC1" if depth.dtype == np.uint16 else "32FC1"
+    depth = depth if depth.dtype == np.uint16 else depth.astype(np.float32)
+    params = {"rgb_encoding": "rgb8", "depth_encoding": depth_encoding, "width": rgb.shape[1], "height": rgb.shape[0]}
+    return np.ascontiguousarray(rgb).tobytes(), np.ascontiguousarray(depth).tobytes(), params
+
+
+def grasp_params(camera: CameraModel | None, roi=None, top_k: int = 1, camera_to_base=None, **params) -> dict:
+    """POST /grasp's query parameters (maps left out unless asked for)."""
+    query = {"top_k": top_k, "maps": "none", **params}
+    if roi is not None:
+        query["roi"] = roi if isinstance(roi, str) else ",".join(str(int(v)) for v in roi)
+    if camera is not None:
+        k = camera.intrinsics
+        query.update(fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
+    if camera_to_base is not None:
+        query["camera_to_base"] = (camera_to_base if isinstance(camera_to_base, str)
+                                   else ",".join(repr(float(v)) for v in np.asarray(camera_to_base).ravel()))
+    return {name: value for name, value in query.items() if value is not None}
+
+
+def with_camera_model(response: GraspResponse, camera: CameraModel | None, camera_to_base=None) -> GraspResponse:
+    """The response with each pose's position taken through ``camera``'s lens distortion.
+
+    The service places a grasp with the pinhole intrinsics; with distortion, its pixel is undistorted
+    first (``CameraModel.point``) at the same robust depth, and the base pose follows the new position.
+    """
+    if camera is None or not camera.distorted:
+        return response
+    transform = None if camera_to_base is None else parse_transform(
+        camera_to_base if isinstance(camera_to_base, str) else np.asarray(camera_to_base, dtype=float).ravel())
+    grasps = []
+    for grasp in response.grasps:
+        if grasp.camera is not None:
+            position = camera.point(grasp.x, grasp.y, grasp.camera.depth)
+            update = {"camera": grasp.camera.model_copy(update={"position": list(position)})}
+            if camera_to_base is not None:
+                base_position, base_quaternion = camera_pose_to_base(position, grasp.camera.quaternion, transform)
+                update["base"] = BasePose(position=list(base_position), quaternion=list(base_quaternion))
+            grasp = grasp.model_copy(update=update)
+        grasps.append(grasp)
+    return response.model_copy(update={"grasps": grasps})
+
+
+def takes_raw_frames(openapi: dict) -> bool:
+    """Whether the server's POST /grasp has the ``rgb_encoding`` parameter (raw pixel uploads)."""
+    operation = openapi.get("paths", {}).get("/grasp", {}).get("post", {})
+    return any(p.get("name") == "rgb_encoding" for p in operation.get("parameters", []))
+
+
+class _Requests:
+    """What the sync and async clients share: the request for a frame pair and the reading of the answer."""
+
+    def __init__(self, url: str, api_key: str | None, timeout: float, raw: bool | None):
+        self.url = url.rstrip("/")
+        self.headers = {API_KEY_HEADER: api_key} if api_key else {}
+        self.timeout = timeout
+        self.raw = raw  # None: ask the server once
+
+    def build(self, rgb, depth, camera, roi, top_k, camera_to_base, params) -> tuple[dict, dict, CameraModel | None]:
+        rgb, depth = checked_frames(rgb, depth)
+        camera = as_camera(camera)
+        if camera is not None:
+            camera.check_image_size(rgb.shape[1], rgb.shape[0])
+        query = grasp_params(camera, roi, top_k, camera_to_base, **params)
+        if self.raw:
+            rgb_bytes, depth_bytes, raw_params = raw_frames(rgb, depth)
+            query.update(raw_params)
+        else:
+            rgb_bytes, depth_bytes = encoded_frames(rgb, depth)
+        files = {"rgb": ("rgb", rgb_bytes, "application/octet-stream"),
+                 "depth": ("depth", depth_bytes, "application/octet-stream")}
+        return query, files, camera
+
+    @staticmethod
+    def answer(response: httpx.Response) -> GraspResponse:
+        if response.status_code != 200:
+            raise error_for(response.status_code, response.content)
+        return GraspResponse.model_validate_json(response.content)
+
+    def failure(self, error: httpx.HTTPError) -> GraspServiceError:
+        if isinstance(error, httpx.TimeoutException):
+            return ServiceTimeout(None, "timeout", f"{self.url} did not answer within {self.timeout} s")
+        return ServiceUnreachable(None, "unreachable", f"cannot reach {self.url}: {error}")
+
+
+class GraspClient(_Requests):
+    """A blocking client of one grasp service; reuses its connection (close it, or use ``with``)."""
+
+    def __init__(self, url: str, api_key: str | None = None, timeout: float = DEFAULT_TIMEOUT,
+                 raw: bool | None = None):
+        super().__init__(url, api_key, timeout, raw)
+        self.http = httpx.Client(timeout=timeout, headers=self.headers)
+
+    def _send(self, method: str, path: str, **kwargs) -> httpx.Response:
+        try:
+            return self.http.request(method, self.url + path, **kwargs)
+        except httpx.HTTPError as error:
+            raise self.failure(error) from None
+
+    def detect_response(self, rgb, depth, camera=None, roi=None, top_k: int = 1, camera_to_base=None,
+                        **params) -> GraspResponse:
+        """The whole POST /grasp answer (grasps, size, timings, model)."""
+        if self.raw is None:
+            spec = self._send("GET", "/openapi.json")
+            self.raw = spec.status_code == 200 and takes_raw_frames(spec.json())
+        query, files, camera = self.build(rgb, depth, camera, roi, top_k, camera_to_base, params)
+        answer = self.answer(self._send("POST", "/grasp", params=query, files=files))
+        return with_camera_model(answer, camera, camera_to_base)
+
+    def detect(self, rgb, depth, camera=None, roi=None, top_k: int = 1, camera_to_base=None,
+               **params) -> list[GraspResult]:
+        """The grasps, best first; ``params``: any other POST /grasp parameter (size, checks, gripper_...)."""
+        return self.detect_response(rgb, depth, camera, roi, top_k, camera_to_base, **params).grasps
+
+    def close(self) -> None:
+        self.http.close()
+
+    def __enter__(self) -> "GraspClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class AsyncGraspClient(_Requests):
+    """``GraspClient`` for asyncio: ``await client.detect(...)``; close with ``await client.aclose()``."""
+
+    def __init__(self, url: str, api_key: str | None = None, timeout: float = DEFAULT_TIMEOUT,
+                 raw: bool | None = None):
+        super().__init__(url, api_key, timeout, raw)
+        self.http = httpx.AsyncClient(timeout=timeout, headers=self.headers)
+
+    async def _send(self, method: str, path: str, **kwargs) -> httpx.Response:
+        try:
+            return await self.http.request(method, self.url + path, **kwargs)
+        except httpx.HTTPError as error:
+            raise self.failure(error) from None
+
+    async def detect_response(self, rgb, depth, camera=None, roi=None, top_k: int = 1, camera_to_base=None,
+                              **params) -> GraspResponse:
+        if self.raw is None:
+            spec = await self._send("GET", "/openapi.json")
+            self.raw = spec.status_code == 200 and takes_raw_frames(spec.json())
+        query, files, camera = self.build(rgb, depth, camera, roi, top_k, camera_to_base, params)
+        answer = self.answer(await self._send("POST", "/grasp", params=query, files=files))
+        return with_camera_model(answer, camera, camera_to_base)
+
+    async def detect(self, rgb, depth, camera=None, roi=None, top_k: int = 1, camera_to_base=None,
+                     **params) -> list[GraspResult]:
+        return (await self.detect_response(rgb, depth, camera, roi, top_k, camera_to_base, **params)).grasps
+
+    async def aclose(self) -> None:
+        await self.http.aclose()
+
+    async def __aenter__(self) -> "AsyncGraspClient":
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.aclose()
 
 
 def request_grasps(url: str, rgb: bytes, depth: bytes, params: dict, api_key: str | None = None,
-                   timeout: float = 60.0) -> dict:
-    """POST /grasp; returns the decoded JSON response or raises RuntimeError with the server's message."""
-    query = urllib.parse.urlencode({k: v for k, v in params.items() if v is not None})
-    body, content_type = multipart({"rgb": ("rgb", rgb), "depth": ("depth", depth)})
-    headers = {"Content-Type": content_type}
-    if api_key:
-        headers["X-API-Key"] = api_key
-    target = url.rstrip("/") + "/grasp" + (f"?{query}" if query else "")
-    request = urllib.request.Request(target, data=body, headers=headers, method="POST")
-    try:
-        with urllib.request.urlopen(request, timeout=timeout) as response:
-            return json.loads(response.read())
-    except urllib.error.HTTPError as error:
-        try:
-            message = json.loads(error.read())
-            detail = f"{message.get('error')}: {message.get('detail')}"
-        except (ValueError, AttributeError):
-            detail = error.reason
-        raise RuntimeError(f"the service answered {error.code}: {detail}") from None
-    except (urllib.error.URLError, OSError) as error:
-        raise RuntimeError(f"cannot reach {url}: {getattr(error, 'reason', error)}") from None
+                   timeout: float = DEFAULT_TIMEOUT) -> dict:
+    """POST /grasp with encoded image files; the decoded JSON, or a ``GraspServiceError``."""
+    with GraspClient(url, api_key, timeout, raw=False) as client:
+        files = {"rgb": ("rgb", rgb, "application/octet-stream"), "depth": ("depth", depth, "application/octet-stream")}
+        query = {k: v for k, v in params.items() if v is not None}
+        response = client._send("POST", "/grasp", params=query, files=files)
+        return client.answer(response).model_dump(mode="json")
+
+
+# ----------------------------------------------------------------- printing and drawing (this CLI and `cffgn predict`)
+def describe(response: GraspResponse) -> str:
+    """The grasps as lines for a person."""
+    lines = [f"{len(response.grasps)} grasp(s) from {response.model.name} in {response.timing_ms.total:.1f} ms"]
+    for rank, g in enumerate(response.grasps, 1):
+        line = (f"{rank}. x={g.x:.1f} y={g.y:.1f} angle={g.angle:.3f} rad "
+                f"length={g.length:.1f} px quality={g.quality:.3f}")
+        if g.camera:
+            line += " camera xyz=" + ",".join(f"{v:.4f}" for v in g.camera.position)
+        if g.base:
+            line += " base xyz=" + ",".join(f"{v:.4f}" for v in g.base.position)
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def save_overlay(rgb_path: Path, response: GraspResponse, out: Path) -> None:
+    """The colour file with the grasps drawn, written to ``out``; ValueError where either fails."""
+    image = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)  # as the service decodes
+    if image is None:
+        raise ValueError(f"cannot read {rgb_path} to draw on")
+    grasps = [Grasp(g.x, g.y, g.angle, g.length, g.width, g.quality) for g in response.grasps]
+    drawn = draw_grasps(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), grasps)
+    if not cv2.imwrite(str(out), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR)):
+        raise ValueError(f"cannot write {out}")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m service.client", description=__doc__.split("\n\n")[1])
+    parser = argparse.ArgumentParser(prog="python -m service.client",
+                                     description="Send one RGB-D pair to a running grasp service and print the grasps.")
     parser.add_argument("rgb", type=Path, help="PNG or JPEG colour image")
     parser.add_argument("depth", type=Path, help="16-bit PNG, float32 TIFF (metres) or .npy depth")
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the service (default %(default)s)")
@@ -88,31 +354,16 @@ def main(argv=None) -> int:
               "maps": "none"}
     try:
         result = request_grasps(args.url, args.rgb.read_bytes(), args.depth.read_bytes(), params, args.api_key)
-    except RuntimeError as error:
+    except GraspServiceError as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(f"{len(result['grasps'])} grasp(s) from {result['model']['name']} "
-              f"in {result['timing_ms']['total']:.1f} ms")
-        for rank, g in enumerate(result["grasps"], 1):
-            line = (f"{rank}. x={g['x']:.1f} y={g['y']:.1f} angle={g['angle']:.3f} rad "
-                    f"length={g['length']:.1f} px quality={g['quality']:.3f}")
-            if g.get("camera"):
-                line += " camera xyz=" + ",".join(f"{v:.4f}" for v in g["camera"]["position"])
-            if g.get("base"):
-                line += " base xyz=" + ",".join(f"{v:.4f}" for v in g["base"]["position"])
-            print(line)
+    response = GraspResponse.model_validate(result)
+    print(json.dumps(result, indent=2) if args.json else describe(response))
     if args.save:
-        image = cv2.imread(str(args.rgb), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)  # as the service decodes
-        if image is None:
-            print(f"error: cannot read {args.rgb} to draw on", file=sys.stderr)
-            return 1
-        grasps = [Grasp(g["x"], g["y"], g["angle"], g["length"], g["width"], g["quality"]) for g in result["grasps"]]
-        drawn = draw_grasps(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), grasps)
-        if not cv2.imwrite(str(args.save), cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR)):
-            print(f"error: cannot write {args.save}", file=sys.stderr)
+        try:
+            save_overlay(args.rgb, response, args.save)
+        except ValueError as error:
+            print(f"error: {error}", file=sys.stderr)
             return 1
         print(f"saved {args.save}")
     return 0

@@ -22,10 +22,10 @@ TEST_TOOLS = ("pytest", "httpx")
 
 
 def _pinned_test_tools() -> list[str]:
-    """pytest and httpx at the versions requirements/dev.txt pins."""
-    lines = (REPO / "requirements" / "dev.txt").read_text().splitlines()
+    """pytest and httpx at the versions requirements/ pins (dev.txt includes them all)."""
+    lines = [line for path in sorted((REPO / "requirements").glob("*.txt")) for line in path.read_text().splitlines()]
     pins = [line.strip() for line in lines if re.match(rf"^({'|'.join(TEST_TOOLS)})==", line.strip())]
-    assert len(pins) == len(TEST_TOOLS), f"requirements/dev.txt must pin {TEST_TOOLS}, found {pins}"
+    assert len(pins) == len(TEST_TOOLS), f"requirements/ must pin {TEST_TOOLS} once each, found {pins}"
     return pins
 
 
