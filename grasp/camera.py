@@ -168,10 +168,11 @@ class CameraModel:
             raise ValueError(f"camera matrix K must be [fx 0 cx; 0 fy cy; 0 0 1], got {list(k)}")
         header = _first(info, "header")
         frame_id = _first(header, "frame_id") if header is not None else None
+        coefficients = _first(info, "d", "D", "distortion_coefficients")
         return cls(
             Intrinsics(k[0], k[4], k[2], k[5]),
             distortion_model=_first(info, "distortion_model") or "none",
-            coefficients=_data(_first(info, "d", "D", "distortion_coefficients") or ()),
+            coefficients=() if coefficients is None else _data(coefficients),
             width=_whole(_first(info, "width", "image_width") or 0, "width"),
             height=_whole(_first(info, "height", "image_height") or 0, "height"),
             frame_id=str(frame_id or _first(info, "frame_id", "camera_name") or ""),
@@ -190,7 +191,7 @@ class CameraModel:
         if name not in REALSENSE_MODELS:
             raise ValueError(f"RealSense distortion model {fields['model']!r} cannot be undone per pixel; "
                              f"supported: {', '.join(REALSENSE_MODELS)}")
-        coefficients = _finite_numbers(fields["coeffs"] or (), "RealSense coeffs")
+        coefficients = _finite_numbers(() if fields["coeffs"] is None else fields["coeffs"], "RealSense coeffs")
         if REALSENSE_MODELS[name] == "equidistant":
             coefficients = coefficients[:4]  # librealsense keeps five, the fifth unused
         return cls(Intrinsics(fields["fx"], fields["fy"], fields["ppx"], fields["ppy"]),

@@ -1,0 +1,168 @@
+"""`cffgn bag` on ROS 2 bags written here with rosbags from real camera frames, and the ROS message
+conversions the bag tool and the rclpy node share."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+rosbags = pytest.importorskip("rosbags", reason="rosbags is the [ros] extra (requirements/ros.txt)")
+from rosbags.rosbag2 import Reader, Writer  # noqa: E402
+from rosbags.rosbag2.enums import StoragePlugin  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+from robot import cli  # noqa: E402
+from robot.ros_messages import colour_image, depth_image, gripper_lines  # noqa: E402
+
+TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+T = TYPESTORE.types
+FRAMES = ("ucn-000000", "ucn-000003", "gqcnn-single_object-primesense-2")
+FRAME_ID = "camera_color_optical_frame"
+
+
+def _header(stamp_ns: int, frame_id: str = FRAME_ID):
+    time = T["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+    return T["std_msgs/msg/Header"](stamp=time, frame_id=frame_id)
+
+
+def image_message(pixels: np.ndarray, encoding: str, stamp_ns: int, pad: int = 0):
+    """An Image with ``pad`` bytes of padding at the end of each row (drivers may add some)."""
+    rows = pixels.reshape(pixels.shape[0], -1).view(np.uint8)
+    padded = np.concatenate([rows, np.zeros((rows.shape[0], pad), np.uint8)], axis=1)
+    return T["sensor_msgs/msg/Image"](header=_header(stamp_ns), height=pixels.shape[0], width=pixels.shape[1],
+                                      encoding=encoding, is_bigendian=0, step=padded.shape[1],
+                                      data=padded.ravel())
+
+
+def camera_info(meta: dict, shape, stamp_ns: int):
+    k = np.array([meta["fx"], 0, meta["cx"], 0, meta["fy"], meta["cy"], 0, 0, 1], np.float64)
+    p = np.array([meta["fx"], 0, meta["cx"], 0, 0, meta["fy"], meta["cy"], 0, 0, 0, 1, 0], np.float64)
+    roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    return T["sensor_msgs/msg/CameraInfo"](header=_header(stamp_ns), height=shape[0], width=shape[1],
+                                           distortion_model="plumb_bob", d=np.zeros(5), k=k,
+                                           r=np.eye(3).ravel(), p=p, binning_x=0, binning_y=0, roi=roi)
+
+
+def write_bag(path: Path, frames: list[dict], storage: StoragePlugin) -> None:
+    """One colour, depth and camera info message per frame; depth 5 ms after colour, as drivers stamp."""
+    with Writer(path, version=8, storage_plugin=storage) as writer:
+        topics = {name: writer.add_connection(topic, msgtype, typestore=TYPESTORE) for name, topic, msgtype in (
+            ("color", "/camera/color/image_raw", "sensor_msgs/msg/Image"),
+            ("depth", "/camera/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image"),
+            ("info", "/camera/color/camera_info", "sensor_msgs/msg/CameraInfo"))}
+        for index, frame in enumerate(frames):
+            stamp = 1_700_000_000_000_000_000 + index * 100_000_000
+            messages = (("color", frame["colour_msg"](stamp)), ("depth", frame["depth_msg"](stamp + 5_000_000)),
+                        ("info", camera_info(frame["meta"], frame["rgb"].shape, stamp)))
+            for offset, (name, message) in enumerate(messages):
+                writer.write(topics[name], stamp + offset, TYPESTORE.serialize_cdr(message, message.__msgtype__))
+
+
+@pytest.fixture(scope="module")
+def frames(sample_data, tmp_path_factory):
+    """Three real frames, each with the files `cffgn predict` reads and the messages of the bag:
+    rgb8 + 32FC1 (the float TIFF), bgr8 + 16UC1 millimetres (and the same millimetres as a 16-bit PNG)."""
+    folder = tmp_path_factory.mktemp("frames")
+    out = []
+    for index, name in enumerate(FRAMES):
+        source = sample_data / "realcam" / name
+        meta = json.loads((source / "meta.json").read_text())
+        bgr = cv2.imread(str(source / "rgb.png"), cv2.IMREAD_COLOR)
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        depth_m = cv2.imread(str(source / "depth.tiff"), cv2.IMREAD_UNCHANGED).astype(np.float32)
+        (folder / f"{name}.json").write_text(json.dumps(meta))
+        if index % 2 == 0:
+            depth_file = source / "depth.tiff"
+            colour_msg = (lambda s, rgb=rgb: image_message(rgb, "rgb8", s))
+            depth_msg = (lambda s, d=depth_m: image_message(d, "32FC1", s, pad=8))
+        else:
+            millimetres = np.round(depth_m * 1000).astype(np.uint16)
+            depth_file = folder / f"{name}-depth.png"
+            cv2.imwrite(str(depth_file), millimetres)
+            colour_msg = (lambda s, bgr=bgr: image_message(bgr, "bgr8", s, pad=4))
+            depth_msg = (lambda s, d=millimetres: image_message(d, "16UC1", s))
+        out.append({"name": name, "rgb_file": source / "rgb.png", "depth_file": depth_file,
+                    "meta_file": folder / f"{name}.json", "meta": meta, "rgb": rgb,
+                    "colour_msg": colour_msg, "depth_msg": depth_msg})
+    return out
+
+
+def predicted_poses(frame, capsys) -> list[list[float]]:
+    """`cffgn predict --json` on the frame's files: each grasp's camera position and quaternion."""
+    code = cli.main(["predict", str(frame["rgb_file"]), str(frame["depth_file"]), "--camera-info",
+                     str(frame["meta_file"]), "--top-k", "3", "--json"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    return [g["camera"]["position"] + g["camera"]["quaternion"] for g in json.loads(out)["grasps"] if g["camera"]]
+
+
+def read_output(path: Path) -> dict[str, list]:
+    found = {}
+    with Reader(path) as reader:
+        for connection, _, data in reader.messages():
+            found.setdefault(connection.topic, []).append(TYPESTORE.deserialize_cdr(data, connection.msgtype))
+    return found
+
+
+@pytest.mark.parametrize("storage", [StoragePlugin.SQLITE3, StoragePlugin.MCAP], ids=["sqlite3", "mcap"])
+def test_bag_poses_are_those_of_cffgn_predict_on_the_same_frames(frames, storage, tmp_path, capsys):
+    source, target = tmp_path / "in", tmp_path / "out"
+    write_bag(source, frames, storage)
+    code = cli.main(["bag", str(source), str(target), "--color", "/camera/color/image_raw",
+                     "--depth", "/camera/aligned_depth_to_color/image_raw", "--info", "/camera/color/camera_info",
+                     "--top-k", "3"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert out.startswith("3 frame pair(s) of 3 colour image(s)")
+    written = read_output(target)
+    assert len(written["/cffgn/grasps"]) == len(written["/cffgn/markers"]) == 3
+    assert any(target.glob("*.mcap" if storage == StoragePlugin.MCAP else "*.db3"))
+    for index, (frame, poses, markers) in enumerate(zip(frames, written["/cffgn/grasps"], written["/cffgn/markers"])):
+        expected = predicted_poses(frame, capsys)
+        assert expected, f"{frame['name']}: predict placed no grasp"
+        assert poses.header.frame_id == FRAME_ID
+        assert poses.header.stamp.nanosec == index * 100_000_000  # the colour image's stamp
+        got = [[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+                p.orientation.w] for p in poses.poses]
+        np.testing.assert_allclose(got, expected, atol=1e-6, err_msg=frame["name"])
+        assert markers.markers[0].action == 3  # DELETEALL, then one LINE_LIST per grasp
+        assert [m.action for m in markers.markers[1:]] == [0] * len(got)
+        assert markers.markers[1].pose.position.z == pytest.approx(got[0][2])
+
+
+def test_bag_with_a_missing_topic_says_which(frames, tmp_path, capsys):
+    source = tmp_path / "in"
+    write_bag(source, frames[:1], StoragePlugin.SQLITE3)
+    code = cli.main(["bag", str(source), str(tmp_path / "out"), "--color", "/camera/color/image_raw",
+                     "--depth", "/camera/depth/image_rect_raw", "--info", "/camera/color/camera_info"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "topic /camera/depth/image_rect_raw (--depth) is not in the bag" in err
+    assert "/camera/aligned_depth_to_color/image_raw" in err  # what it has instead
+    assert not (tmp_path / "out").exists()
+
+
+def test_image_conversion_undoes_row_padding_and_byte_order():
+    pixels = np.arange(6 * 5 * 3, dtype=np.uint8).reshape(6, 5, 3)
+    assert np.array_equal(colour_image(image_message(pixels, "rgb8", 0, pad=3)), pixels)
+    assert np.array_equal(colour_image(image_message(pixels, "bgr8", 0, pad=1)), pixels[:, :, ::-1])
+    millimetres = (np.arange(30, dtype=np.uint16) * 37).reshape(6, 5)
+    big = image_message(millimetres.astype(">u2"), "16UC1", 0, pad=2)
+    big.is_bigendian = 1
+    np.testing.assert_allclose(depth_image(big), millimetres * 0.001, rtol=1e-6)
+    with pytest.raises(ValueError, match="'mono8' is not supported"):
+        colour_image(image_message(pixels[:, :, 0].copy(), "mono8", 0))
+    short = image_message(pixels, "rgb8", 0)
+    short.step = 10
+    with pytest.raises(ValueError, match="step 10"):
+        colour_image(short)
+
+
+def test_gripper_marker_lines_span_the_opening_and_the_jaws():
+    points = np.array(gripper_lines(0.08, 0.02))
+    assert math.isclose(np.linalg.norm(points[1] - points[0]), 0.08)
+    assert np.allclose(points[[2, 4], 0], [-0.04, 0.04]) and np.allclose(points[[3, 5], 1] - points[[2, 4], 1], 0.02)
