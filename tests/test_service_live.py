@@ -3,6 +3,7 @@ command-line client, and `python -m service` in a process where importing torch 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import os
@@ -46,7 +47,13 @@ def _free_socket() -> socket.socket:
 @pytest.fixture(scope="module")
 def server(model_path):
     """A uvicorn server in a thread; yields its base URL."""
-    settings = Settings(model_path=model_path, threads=1, workers=4, max_body_bytes=BODY_LIMIT)
+    with running_server(Settings(model_path=model_path, threads=1, workers=4, max_body_bytes=BODY_LIMIT)) as url:
+        yield url
+
+
+@contextlib.contextmanager
+def running_server(settings: Settings):
+    """The app with ``settings`` served by uvicorn in a thread; yields its base URL."""
     sock = _free_socket()
     port = sock.getsockname()[1]
     config = uvicorn.Config(create_app(settings), log_level="warning", lifespan="on")
@@ -58,10 +65,12 @@ def server(model_path):
         if time.monotonic() > deadline or not thread.is_alive():
             pytest.fail("the test server did not start")
         time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}"
-    instance.should_exit = True
-    thread.join(timeout=10)
-    sock.close()
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        instance.should_exit = True
+        thread.join(timeout=10)
+        sock.close()
 
 
 def test_32_concurrent_requests_each_get_their_own_answer(server):
