@@ -56,8 +56,8 @@ def test_lens_distortion_moves_the_pose_to_the_undistorted_ray(client):
     assert (distorted.x, distorted.y, distorted.camera.depth) == (pinhole.x, pinhole.y, pinhole.camera.depth)
     expected = DISTORTED.point(pinhole.x, pinhole.y, pinhole.camera.depth)
     assert distorted.camera.position == pytest.approx(expected, abs=1e-9)
-    # Barrel distortion: the point lies further out than the pinhole model puts it (about 4 mm here).
-    assert np.linalg.norm(distorted.camera.position[:2]) > np.linalg.norm(pinhole.camera.position[:2]) + 0.003
+    # Barrel distortion: the point lies further out than the pinhole model puts it (by about 3 cm here).
+    assert np.linalg.norm(distorted.camera.position[:2]) > np.linalg.norm(pinhole.camera.position[:2]) + 0.02
     x, y, z = expected
     assert distorted.base.position == pytest.approx([0.5 - y, 0.1 - x, 1.2 - z])
 
