@@ -17,11 +17,10 @@ from rosbags.rosbag2 import Reader, Writer
 from rosbags.rosbag2.enums import StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 
-from robot.ros_messages import camera_model, detect_frame, marker_array, pose_array, rosbags_factory, stamp_ns
+from robot.ros_messages import (GRASPS_TOPIC, MARKERS_TOPIC, camera_model, detect_frame, marker_array, pose_array,
+                                 rosbags_factory, stamp_ns)
 from service.errors import ServiceError
 
-GRASPS_TOPIC = "/cffgn/grasps"
-MARKERS_TOPIC = "/cffgn/markers"
 TOPIC_TYPES = {"color": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image", "info": "sensor_msgs/msg/CameraInfo"}
 
 

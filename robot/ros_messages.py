@@ -18,6 +18,9 @@ import numpy as np
 from grasp.camera import CameraModel
 from service.schemas import GraspResponse, GraspResult
 
+GRASPS_TOPIC = "/cffgn/grasps"        # geometry_msgs/msg/PoseArray, best first
+BEST_GRASP_TOPIC = "/cffgn/best_grasp"  # geometry_msgs/msg/PoseStamped (the node)
+MARKERS_TOPIC = "/cffgn/markers"      # visualization_msgs/msg/MarkerArray
 COLOUR_ENCODINGS = ("rgb8", "bgr8")
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
 MARKER_NAMESPACE = "cffgn"

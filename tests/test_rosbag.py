@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -16,6 +18,7 @@ from rosbags.rosbag2.enums import StoragePlugin  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from robot import cli  # noqa: E402
+from robot.node import PARAMETERS, detection_options  # noqa: E402
 from robot.ros_messages import colour_image, depth_image, gripper_lines  # noqa: E402
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -166,3 +169,11 @@ def test_gripper_marker_lines_span_the_opening_and_the_jaws():
     points = np.array(gripper_lines(0.08, 0.02))
     assert math.isclose(np.linalg.norm(points[1] - points[0]), 0.08)
     assert np.allclose(points[[2, 4], 0], [-0.04, 0.04]) and np.allclose(points[[3, 5], 1] - points[[2, 4], 1], 0.02)
+
+
+def test_the_node_module_imports_without_ros_and_maps_its_parameters():
+    probe = "import sys, robot.node; assert 'rclpy' not in sys.modules and 'message_filters' not in sys.modules"
+    assert subprocess.run([sys.executable, "-c", probe], cwd=Path(__file__).resolve().parent.parent).returncode == 0
+    options = detection_options({**PARAMETERS, "roi": "100,80,300,300", "gripper_max_opening": 0.06, "top_k": 2})
+    assert options == {"top_k": 2, "size": 224, "checks": True, "roi": "100,80,300,300", "gripper_max_opening": 0.06}
+    assert detection_options(PARAMETERS)["roi"] is None  # "" keeps the default ROI
