@@ -188,10 +188,12 @@ class CameraModel:
         if missing:
             raise ValueError(f"RealSense intrinsics need fx, fy, ppx, ppy; missing {', '.join(missing)}")
         name = str(fields["model"] or "none").rsplit(".", 1)[-1].lower()  # "distortion.brown_conrady" -> its name
+        coefficients = _finite_numbers(() if fields["coeffs"] is None else fields["coeffs"], "RealSense coeffs")
+        if not any(coefficients):
+            name = "none"  # whatever the model's name, zero coefficients are a pinhole
         if name not in REALSENSE_MODELS:
             raise ValueError(f"RealSense distortion model {fields['model']!r} cannot be undone per pixel; "
                              f"supported: {', '.join(REALSENSE_MODELS)}")
-        coefficients = _finite_numbers(() if fields["coeffs"] is None else fields["coeffs"], "RealSense coeffs")
         if REALSENSE_MODELS[name] == "equidistant":
             coefficients = coefficients[:4]  # librealsense keeps five, the fifth unused
         return cls(Intrinsics(fields["fx"], fields["fy"], fields["ppx"], fields["ppy"]),

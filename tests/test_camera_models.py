@@ -160,3 +160,9 @@ def test_a_camera_for_another_image_size_is_refused():
     with pytest.raises(ValueError, match="for 1280 x 720 images but the image is 640 x 480"):
         camera.check_image_size(640, 480)
     CameraModel(K).check_image_size(640, 480)  # no size given: nothing to check
+
+
+def test_realsense_models_without_coefficients_are_pinholes_whatever_their_name():
+    fields = {"fx": 615.0, "fy": 612.0, "ppx": 322.5, "ppy": 241.0, "coeffs": [0, 0, 0, 0, 0]}
+    for model in ("distortion.modified_brown_conrady", "distortion.ftheta", "brown_conrady", None):
+        assert CameraModel.from_realsense({**fields, "model": model}) == CameraModel(K)
