@@ -5,11 +5,11 @@ from __future__ import annotations
 import asyncio
 import math
 
+import httpx
 import numpy as np
 import pytest
 
 from grasp.camera import CameraModel, Intrinsics
-from service.app import create_app
 from service.client import (AsyncGraspClient, GraspClient, RequestRejected, ServiceTimeout, ServiceUnreachable,
                             Unauthorized, raw_frames, takes_raw_frames)
 from service.schemas import GraspResult
@@ -29,10 +29,12 @@ def client(server):  # noqa: F811 (the fixture imported above)
         yield sdk
 
 
-def test_numpy_frames_give_typed_grasps_with_camera_and_base_poses(client):
+def test_numpy_frames_give_typed_grasps_with_camera_and_base_poses(client, server):  # noqa: F811
     rgb, depth = disc_scene(centre=CENTRE)
     grasps = client.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE)
-    assert client.raw is False  # this server takes encoded files only
+    assert client.raw == takes_raw_frames(httpx.get(f"{server}/openapi.json").json())  # asked once, then kept
+    with GraspClient(server, raw=False) as encoded:  # PNG and .npy, whatever the server also takes
+        assert encoded.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE) == grasps
     best = grasps[0]
     assert isinstance(best, GraspResult)
     assert math.hypot(best.x - CENTRE[0], best.y - CENTRE[1]) < 2.0 and 0 < best.quality <= 1
@@ -114,8 +116,9 @@ def test_the_async_client_answers_as_the_blocking_one(client, server):  # noqa: 
 
 
 def test_raw_frames_are_sent_where_the_server_documents_them():
-    assert not takes_raw_frames(create_app(Settings()).openapi())  # this server: encoded files
-    spec = {"paths": {"/grasp": {"post": {"parameters": [{"name": "rgb_encoding", "in": "query"}]}}}}
+    spec = {"paths": {"/grasp": {"post": {"parameters": [{"name": "top_k", "in": "query"}]}}}}
+    assert not takes_raw_frames(spec) and not takes_raw_frames({})
+    spec["paths"]["/grasp"]["post"]["parameters"].append({"name": "rgb_encoding", "in": "query"})
     assert takes_raw_frames(spec)
     rgb, depth = disc_scene(width=64, height=48)
     rgb_bytes, depth_bytes, params = raw_frames(rgb, depth)

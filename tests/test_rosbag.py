@@ -149,6 +149,13 @@ def test_bag_with_a_missing_topic_says_which(frames, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_folder_that_is_not_a_bag_is_refused(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    code = cli.main(["bag", str(tmp_path / "empty"), str(tmp_path / "out"), "--color", "/c", "--depth", "/d",
+                     "--info", "/i"])
+    assert code == 2 and f"error: cannot open the bag {tmp_path / 'empty'}" in capsys.readouterr().err
+
+
 def test_image_conversion_undoes_row_padding_and_byte_order():
     pixels = np.arange(6 * 5 * 3, dtype=np.uint8).reshape(6, 5, 3)
     assert np.array_equal(colour_image(image_message(pixels, "rgb8", 0, pad=3)), pixels)
