@@ -175,7 +175,7 @@ class CameraModel:
             coefficients=() if coefficients is None else _data(coefficients),
             width=_whole(_first(info, "width", "image_width") or 0, "width"),
             height=_whole(_first(info, "height", "image_height") or 0, "height"),
-            frame_id=str(frame_id or _first(info, "frame_id", "camera_name") or ""),
+            frame_id=str(frame_id or _first(info, "frame_id") or ""),
         )
 
     @classmethod

@@ -98,7 +98,8 @@ def predict(args) -> int:
                 raise UsageError(f"no such file: {path}")
         folder, pairs = None, [(args.rgb, args.depth)]
     detector = _detector(args.model)
-    params = {"size": args.size, "depth_scale": args.depth_scale, "checks": args.checks}
+    params = {"size": args.size, "depth_scale": args.depth_scale, "checks": args.checks,
+              "maps": "float16-base64" if args.maps else "none"}
     if folder is not None:
         from tqdm import tqdm
 
@@ -194,6 +195,8 @@ def parser() -> argparse.ArgumentParser:
     predict_parser.add_argument("--camera-to-base", help="16 comma-separated numbers, row-major 4 x 4")
     predict_parser.add_argument("--no-checks", dest="checks", action="store_false",
                                 help="the network's ranking alone (no depth and gripper checks)")
+    predict_parser.add_argument("--maps", action="store_true",
+                                help="put the quality, angle and width maps in the JSON (as POST /grasp does by default)")
     predict_parser.add_argument("--json", action="store_true",
                                 help="POST /grasp's JSON (a folder: one line per pair, with rgb and depth)")
     predict_parser.add_argument("--overlay", type=Path, metavar="OUT",

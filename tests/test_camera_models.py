@@ -86,7 +86,7 @@ def test_camera_info_files_in_the_forms_drivers_write(tmp_path):
     (tmp_path / "calibration.yaml").write_text(CALIBRATION_YAML)
     from_yaml = CameraModel.from_file(tmp_path / "calibration.yaml")
     assert (from_yaml.intrinsics, from_yaml.distortion_model, from_yaml.coefficients) == (K, "plumb_bob", PLUMB_BOB)
-    assert (from_yaml.width, from_yaml.height, from_yaml.frame_id) == (640, 480, "head_camera")
+    assert (from_yaml.width, from_yaml.height, from_yaml.frame_id) == (640, 480, "")  # camera_name is no frame
 
     message = {"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "camera_color_optical_frame"},
                "height": 480, "width": 640, "distortion_model": "rational_polynomial", "d": list(RATIONAL),

@@ -45,14 +45,14 @@ def test_predict_prints_what_post_grasp_answers(frame, capsys):
     meta = json.loads((frame / "meta.json").read_text())
     intrinsics = {name: meta[name] for name in ("fx", "fy", "cx", "cy")}
     code, out, err = run(capsys, "predict", frame / "rgb.png", frame / "depth.tiff", "--camera-info",
-                         frame / "meta.json", "--top-k", "3", "--json")
+                         frame / "meta.json", "--top-k", "3", "--json", "--maps")
     assert code == 0, err
     offline = json.loads(out)
     with TestClient(create_app(Settings(threads=1))) as http:
-        served = http.post("/grasp", params={**intrinsics, "top_k": 3, "maps": "none"},
+        served = http.post("/grasp", params={**intrinsics, "top_k": 3},
                            files={"rgb": (frame / "rgb.png").read_bytes(), "depth": (frame / "depth.tiff").read_bytes()})
     assert served.status_code == 200, served.text
-    assert offline["grasps"], "no grasp on a real frame"
+    assert offline["grasps"] and offline["maps"]["q"], "no grasp on a real frame"
     assert without_timing(offline) == without_timing(served.json())
 
 
