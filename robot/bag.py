@@ -10,6 +10,7 @@ the frames waiting for their partner are held in memory.
 from __future__ import annotations
 
 import bisect
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,9 +71,46 @@ def _storage(path: Path) -> StoragePlugin:
     return StoragePlugin.MCAP if is_mcap else StoragePlugin.SQLITE3
 
 
+def _index(reader: Reader, typestore, roles: dict) -> tuple[dict[int, int], list[int], dict[int, tuple]]:
+    """First pass: the colour stamps (-> log time), the depth stamps, the cameras by stamp (with their frame_id)."""
+    topic_role = {c.topic: role for role, connections in roles.items() for c in connections}
+    colour, depth, cameras = {}, [], {}
+    for connection, log_time, data in reader.messages(connections=[c for cs in roles.values() for c in cs]):
+        role = topic_role[connection.topic]
+        message = typestore.deserialize_cdr(data, connection.msgtype)
+        stamp = stamp_ns(message.header)
+        if role == "color":
+            colour[stamp] = log_time
+        elif role == "depth":
+            depth.append(stamp)
+        else:
+            cameras[stamp] = (camera_model(message), message.header.frame_id)
+    return colour, depth, cameras
+
+
+def _synchronised(reader: Reader, typestore, roles: dict, pairs: list[FramePair]):
+    """Second pass: ``(pair, colour message, depth message)`` as soon as both have been read, holding
+    only the frames that still wait for their partner."""
+    is_colour = {c.topic for c in roles["color"]}
+    pending = {p.colour_stamp: p for p in pairs}
+    waiting = {"color": {}, "depth": {}}
+    for connection, _, data in reader.messages(connections=roles["color"] + roles["depth"]):
+        role = "color" if connection.topic in is_colour else "depth"
+        message = typestore.deserialize_cdr(data, connection.msgtype)
+        stamp = stamp_ns(message.header)
+        needed = {p.depth_stamp for p in pending.values()} if role == "depth" else pending
+        if stamp in needed:
+            waiting[role][stamp] = message
+        for pair in [p for s, p in pending.items() if s in waiting["color"] and p.depth_stamp in waiting["depth"]]:
+            del pending[pair.colour_stamp]
+            yield pair, waiting["color"].pop(pair.colour_stamp), waiting["depth"][pair.depth_stamp]
+        still_needed = {p.depth_stamp for p in pending.values()}
+        waiting["depth"] = {s: m for s, m in waiting["depth"].items() if s in still_needed}
+
+
 def detect_bag(source: Path, target: Path, detector, color: str, depth: str, info: str, top_k: int = 1,
                roi=None, tolerance_s: float = 0.02, depth_scale: float = 0.001) -> str:
-    """Writes ``target``; returns a one-line summary. ValueError for a bag that cannot be processed."""
+    """Writes ``target``; returns a summary. ValueError for a bag that cannot be processed (and no ``target``)."""
     typestore = get_typestore(Stores.ROS2_HUMBLE)
     new = rosbags_factory(typestore)
     try:
@@ -80,69 +118,39 @@ def detect_bag(source: Path, target: Path, detector, color: str, depth: str, inf
         reader.open()
     except Exception as error:  # rosbags' own errors for folders that are not bags
         raise ValueError(f"cannot open the bag {source}: {error}") from None
+    written, rejected = 0, []
     try:
         roles = _connections(reader, {"color": color, "depth": depth, "info": info})
-        topic_role = {c.topic: role for role, connections in roles.items() for c in connections}
-        everything = [c for connections in roles.values() for c in connections]
-
-        stamps = {"color": {}, "depth": {}, "info": {}}
-        cameras = {}
-        for connection, log_time, data in reader.messages(connections=everything):
-            role = topic_role[connection.topic]
-            message = typestore.deserialize_cdr(data, connection.msgtype)
-            stamp = stamp_ns(message.header)
-            stamps[role][stamp] = log_time
-            if role == "info":
-                cameras[stamp] = (camera_model(message), message.header.frame_id)
+        colour, depth_stamps, cameras = _index(reader, typestore, roles)
         if not cameras:
             raise ValueError(f"no sensor_msgs/msg/CameraInfo on {info}")
-        pairs = pair_frames(stamps["color"], list(stamps["depth"]), list(cameras), round(tolerance_s * 1e9))
+        pairs = pair_frames(colour, depth_stamps, list(cameras), round(tolerance_s * 1e9))
         if not pairs:
             raise ValueError(f"no colour image on {color} has a depth image on {depth} within "
                              f"{tolerance_s * 1000:g} ms of its stamp")
-
-        by_colour = {p.colour_stamp: p for p in pairs}
-        wanted_depth = {p.depth_stamp for p in pairs}
-        waiting = {"color": {}, "depth": {}}
-        written, rejected = 0, []
-        writer = Writer(target, version=8, storage_plugin=_storage(source))
-        with writer:
+        with Writer(target, version=8, storage_plugin=_storage(source)) as writer:
             grasps_out = writer.add_connection(GRASPS_TOPIC, "geometry_msgs/msg/PoseArray", typestore=typestore)
             markers_out = writer.add_connection(MARKERS_TOPIC, "visualization_msgs/msg/MarkerArray",
                                                 typestore=typestore)
-            images = roles["color"] + roles["depth"]
-            for connection, _, data in reader.messages(connections=images):
-                role = topic_role[connection.topic]
-                message = typestore.deserialize_cdr(data, connection.msgtype)
-                stamp = stamp_ns(message.header)
-                if (role == "color" and stamp in by_colour) or (role == "depth" and stamp in wanted_depth):
-                    waiting[role][stamp] = message
-                for pair in [p for s, p in by_colour.items() if s in waiting["color"]]:
-                    if pair.depth_stamp not in waiting["depth"]:
-                        continue
-                    colour_msg = waiting["color"].pop(pair.colour_stamp)
-                    camera, info_frame = cameras[pair.info_stamp]
-                    try:
-                        grasps = detect_frame(detector, colour_msg, waiting["depth"][pair.depth_stamp], camera,
-                                              depth_scale, roi=roi, top_k=top_k).grasps
-                    except ServiceError as error:  # this frame only: it gets an empty PoseArray
-                        grasps, rejected = [], rejected + [f"{pair.colour_stamp}: {error.code}: {error.detail}"]
-                    frame_id = colour_msg.header.frame_id or info_frame
-                    for out, message_out, msgtype in (
-                            (grasps_out, pose_array(new, grasps, pair.colour_stamp, frame_id),
-                             "geometry_msgs/msg/PoseArray"),
-                            (markers_out, marker_array(new, grasps, pair.colour_stamp, frame_id),
-                             "visualization_msgs/msg/MarkerArray")):
-                        writer.write(out, pair.log_time, typestore.serialize_cdr(message_out, msgtype))
-                    written += 1
-                    del by_colour[pair.colour_stamp]
-                # Depth frames no colour frame still waits for are done with.
-                still_needed = {p.depth_stamp for p in by_colour.values()}
-                waiting["depth"] = {s: m for s, m in waiting["depth"].items() if s in still_needed}
+            for pair, colour_msg, depth_msg in _synchronised(reader, typestore, roles, pairs):
+                camera, info_frame = cameras[pair.info_stamp]
+                try:
+                    grasps = detect_frame(detector, colour_msg, depth_msg, camera, depth_scale, roi=roi,
+                                          top_k=top_k).grasps
+                except ServiceError as error:  # this frame only: it gets an empty PoseArray
+                    grasps = []
+                    rejected.append(f"{pair.colour_stamp}: {error.code}: {error.detail}")
+                frame_id = colour_msg.header.frame_id or info_frame
+                poses = pose_array(new, grasps, pair.colour_stamp, frame_id)
+                markers = marker_array(new, grasps, pair.colour_stamp, frame_id)
+                writer.write(grasps_out, pair.log_time, typestore.serialize_cdr(poses, poses.__msgtype__))
+                writer.write(markers_out, pair.log_time, typestore.serialize_cdr(markers, markers.__msgtype__))
+                written += 1
+    except ValueError:
+        shutil.rmtree(target, ignore_errors=True)  # no half-written bag left behind
+        raise
     finally:
         reader.close()
-    summary = (f"{written} frame pair(s) of {len(stamps['color'])} colour image(s): {GRASPS_TOPIC} and "
+    summary = (f"{written} frame pair(s) of {len(colour)} colour image(s): {GRASPS_TOPIC} and "
                f"{MARKERS_TOPIC} written to {target}")
     return "\n".join([summary] + [f"rejected (no grasps) {line}" for line in rejected])
-
-

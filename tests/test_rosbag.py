@@ -18,6 +18,7 @@ from rosbags.rosbag2.enums import StoragePlugin  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from robot import cli  # noqa: E402
+from robot.bag import FramePair, pair_frames  # noqa: E402
 from robot.node import PARAMETERS, detection_options  # noqa: E402
 from robot.ros_messages import colour_image, depth_image, gripper_lines  # noqa: E402
 
@@ -149,6 +150,14 @@ def test_bag_with_a_missing_topic_says_which(frames, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_frames_pair_by_nearest_stamp_within_the_tolerance():
+    ms = 1_000_000
+    colour = {0: 10, 100 * ms: 11, 200 * ms: 12}  # header stamp -> log time
+    pairs = pair_frames(colour, depth=[199 * ms, 5 * ms, 130 * ms], info=[0, 150 * ms], tolerance_ns=20 * ms)
+    assert pairs == [FramePair(0, 5 * ms, 0, 10), FramePair(200 * ms, 199 * ms, 150 * ms, 12)]  # 100 ms: none near
+    assert pair_frames(colour, depth=[], info=[0], tolerance_ns=20 * ms) == []
+
+
 def test_a_folder_that_is_not_a_bag_is_refused(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     code = cli.main(["bag", str(tmp_path / "empty"), str(tmp_path / "out"), "--color", "/c", "--depth", "/d",
@@ -184,3 +193,12 @@ def test_the_node_module_imports_without_ros_and_maps_its_parameters():
     options = detection_options({**PARAMETERS, "roi": "100,80,300,300", "gripper_max_opening": 0.06, "top_k": 2})
     assert options == {"top_k": 2, "size": 224, "checks": True, "roi": "100,80,300,300", "gripper_max_opening": 0.06}
     assert detection_options(PARAMETERS)["roi"] is None  # "" keeps the default ROI
+
+
+def test_a_bag_with_unsupported_images_says_so_and_leaves_no_output(frames, tmp_path, capsys):
+    mono = dict(frames[0], colour_msg=lambda s: image_message(frames[0]["rgb"][:, :, 0].copy(), "mono8", s))
+    write_bag(tmp_path / "in", [mono], StoragePlugin.SQLITE3)
+    code = cli.main(["bag", str(tmp_path / "in"), str(tmp_path / "out"), "--color", "/camera/color/image_raw",
+                     "--depth", "/camera/aligned_depth_to_color/image_raw", "--info", "/camera/color/camera_info"])
+    assert code == 2 and "colour image encoding 'mono8' is not supported: use rgb8 or bgr8" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
