@@ -16,11 +16,13 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from rosbags.rosbag2.enums import StoragePlugin
 
-from tests.test_rosbag import FRAMES, read_output, write_bag
-from tests.test_rosbag import frames  # noqa: F401 (the fixture)
-from tests.test_service_live import _free_socket
+pytest.importorskip("rosbags", reason="rosbags is the [ros] extra (requirements/ros.txt)")
+from rosbags.rosbag2.enums import StoragePlugin  # noqa: E402
+
+from tests.test_rosbag import FRAMES, read_output, write_bag  # noqa: E402
+from tests.test_rosbag import frames  # noqa: E402, F401 (the fixture)
+from tests.test_service_live import _free_socket  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE_SOURCES = ["pyproject.toml", "README.md", "LICENSE", "requirements", "grasp", "service", "robot", "training",
