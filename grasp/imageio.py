@@ -1,22 +1,352 @@
 """Reading and writing images: RGB as uint8 ``H x W x 3`` in RGB order, depth as float32 metres.
 
-Files are read as bytes and decoded with OpenCV, so the same functions serve files (training)
-and uploaded bytes (the service). OpenCV's TIFF codec reads LZW-compressed float32 TIFFs
-(Jacquard's depth files, the Cornell-derived ``pcdXXXXd.tiff``).
+One decoder for the service's uploads and the training/evaluation files. Each file's header is
+parsed here first and everything the decoder will allocate (size, channels, bits, TIFF tiles,
+JPEG scans) is checked against the limits BEFORE OpenCV decodes it, so a small file that claims a
+huge or costly image costs nothing. Accepted: RGB = PNG or JPEG, 8-bit, 3 channels; depth = 16-bit
+PNG (x depth_scale), float32 TIFF in metres (uint16 TIFF x depth_scale), or .npy (float32 metres,
+or uint16 x depth_scale).
 
-Errors: a missing file raises ``FileNotFoundError``; data that is not a decodable image of the
-expected kind raises ``ValueError`` saying what is wrong.
+Errors: a missing file raises ``FileNotFoundError``; data that is not a usable image raises
+``ImageError`` (a ``ValueError``) with a stable ``code``, a ``reason`` (see ``REASONS``) and a
+message saying what is wrong.
 """
 from __future__ import annotations
 
+import io
+import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-_TIFF_LZW = 5  # libtiff's COMPRESSION_LZW
+DEFAULT_MAX_PIXELS = 4096 * 4096
+# OpenCV's own limits (CV_IO_MAX_IMAGE_WIDTH / _HEIGHT): it refuses a wider or taller image.
+MAX_SIDE = 1 << 20
+# libjpeg's work grows with the number of scans, not pixels: a progressive encoder writes about 10.
+JPEG_MAX_SCANS = 32
+REASONS = ("malformed", "unsupported", "too_large", "invalid")  # 400, 415, 413, 422 in the service
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_END = b"IEND\xaeB`\x82"
+JPEG_SIGNATURE = b"\xff\xd8\xff"
+TIFF_SIGNATURES = (b"II*\x00", b"MM\x00*")
+NPY_SIGNATURE = b"\x93NUMPY"
+# JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic); they carry the size.
+JPEG_SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+JPEG_SOS, JPEG_EOI = 0xDA, 0xD9
+PNG_COLOUR_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # colour type -> channels once decoded
+# TIFF tags the checks read, and the values libtiff (through OpenCV) decodes for depth.
+TIFF_WIDTH, TIFF_HEIGHT, TIFF_BITS, TIFF_COMPRESSION, TIFF_PHOTOMETRIC = 256, 257, 258, 259, 262
+TIFF_SAMPLES, TIFF_TILE_WIDTH, TIFF_TILE_HEIGHT, TIFF_SAMPLE_FORMAT = 277, 322, 323, 339
+TIFF_COMPRESSIONS = {1: "none", 5: "LZW", 8: "deflate", 32946: "deflate", 32773: "PackBits"}
+TIFF_DEPTH_KINDS = {(16, 1): np.uint16, (32, 3): np.float32}  # (bits, sample format) -> dtype
+TIFF_TYPE_FORMATS = {3: "H", 4: "I"}  # SHORT, LONG
+_TIFF_LZW = 5
 
 
+class ImageError(ValueError):
+    """An image that cannot be used: ``reason`` (one of ``REASONS``), a stable ``code``, a message."""
+
+    def __init__(self, reason: str, code: str, detail: str):
+        super().__init__(detail)
+        self.reason = reason
+        self.code = code
+        self.detail = detail
+
+
+def _malformed(code: str, detail: str) -> ImageError:
+    return ImageError("malformed", code, detail)
+
+
+def _unsupported(detail: str) -> ImageError:
+    return ImageError("unsupported", "unsupported_format", detail)
+
+
+def _invalid(code: str, detail: str) -> ImageError:
+    return ImageError("invalid", code, detail)
+
+
+@dataclass(frozen=True)
+class Header:
+    """What a file declares about itself, read without decoding it."""
+
+    format: str  # "png", "jpeg", "tiff" or "npy"
+    width: int
+    height: int
+    channels: int | None = None
+    bit_depth: int | None = None
+    tile: tuple[int, int] | None = None  # TIFF tile width, height (tiled files only)
+    dtype: np.dtype | None = None  # what a depth TIFF or .npy decodes to
+
+
+def sniff(data: bytes) -> str | None:
+    """The file format from its magic bytes (the file name is not trusted)."""
+    if data.startswith(PNG_SIGNATURE):
+        return "png"
+    if data.startswith(JPEG_SIGNATURE):
+        return "jpeg"
+    if data[:4] in TIFF_SIGNATURES:
+        return "tiff"
+    if data.startswith(NPY_SIGNATURE):
+        return "npy"
+    return None
+
+
+def _png_header(data: bytes, what: str) -> Header:
+    # The IHDR chunk must come first: length (4), b"IHDR", width, height, bit depth, colour type.
+    if len(data) < 33 or data[12:16] != b"IHDR":
+        raise _malformed("undecodable_image", f"{what}: PNG without a valid IHDR header")
+    width, height, bit_depth, colour_type = struct.unpack(">IIBB", data[16:26])
+    if colour_type not in PNG_COLOUR_CHANNELS:
+        raise _malformed("undecodable_image", f"{what}: PNG with an invalid colour type {colour_type}")
+    return Header("png", width, height, PNG_COLOUR_CHANNELS[colour_type], bit_depth)
+
+
+def _jpeg_scan_end(data: bytes, position: int) -> int:
+    """Where the entropy-coded data starting at ``position`` ends: the next marker that is not a
+    stuffed 0xFF00 or a restart marker (those can appear inside a scan)."""
+    while True:
+        position = data.find(b"\xff", position)
+        if position < 0 or position + 1 >= len(data):
+            return len(data)
+        following = data[position + 1]
+        if following == 0x00 or 0xD0 <= following <= 0xD7 or following == 0xFF:
+            position += 1
+            continue
+        return position
+
+
+def _jpeg_header(data: bytes, what: str) -> Header:
+    """The frame header, after walking every marker to the end of the image: the scans are counted
+    and the file must reach its end-of-image marker."""
+    frame, scans, position = None, 0, 2
+    while position + 2 <= len(data):
+        if data[position] != 0xFF:
+            raise _malformed("undecodable_image", f"{what}: JPEG with garbage where a marker should be")
+        marker = data[position + 1]
+        if marker == 0xFF:  # fill byte
+            position += 1
+            continue
+        if marker == JPEG_EOI:
+            break
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # markers without a length
+            position += 2
+            continue
+        if position + 4 > len(data):
+            break
+        (length,) = struct.unpack(">H", data[position + 2:position + 4])
+        if length < 2:
+            raise _malformed("undecodable_image", f"{what}: JPEG with a malformed marker segment")
+        if marker in JPEG_SOF_MARKERS:
+            if frame is not None:
+                raise _malformed("undecodable_image", f"{what}: JPEG with two frame headers")
+            if position + 10 > len(data):
+                break
+            precision, height, width, components = struct.unpack(">BHHB", data[position + 4:position + 10])
+            frame = Header("jpeg", width, height, components, precision)
+        if marker == JPEG_SOS:
+            if frame is None:
+                raise _malformed("undecodable_image", f"{what}: JPEG scan data before any frame header")
+            scans += 1
+            if scans > JPEG_MAX_SCANS:
+                raise _invalid("too_many_scans", f"{what}: JPEG with more than {JPEG_MAX_SCANS} scans (a normal "
+                                                 "progressive file has about 10)")
+            position = _jpeg_scan_end(data, position + 2 + length)
+            continue
+        position += 2 + length
+    else:
+        position = len(data)
+    if frame is None:
+        raise _malformed("undecodable_image", f"{what}: JPEG without a readable frame header (truncated?)")
+    if scans == 0 or position + 2 > len(data) or data[position + 1] != JPEG_EOI:
+        raise _malformed("truncated_image", f"{what}: JPEG ends before its end-of-image marker (truncated)")
+    return frame
+
+
+def _tiff_entries(data: bytes, what: str) -> dict[int, tuple[int, int]]:
+    """The first IFD's tags -> (count, value) for inline SHORT/LONG values (value None otherwise)."""
+    order = "<" if data[:2] == b"II" else ">"
+    (offset,) = struct.unpack(order + "I", data[4:8])
+    (count,) = struct.unpack(order + "H", data[offset:offset + 2])
+    entries: dict[int, tuple[int, int | None]] = {}
+    for index in range(count):
+        start = offset + 2 + 12 * index
+        tag, kind, values, raw = struct.unpack(order + "HHI4s", data[start:start + 12])
+        if tag in entries:
+            # libtiff and a header check could take different copies: 10 x 10 here, 8000 x 8000 decoded.
+            raise _malformed("undecodable_image", f"{what}: TIFF with tag {tag} given twice")
+        form = TIFF_TYPE_FORMATS.get(kind)
+        value = struct.unpack(order + form, raw[:struct.calcsize(form)])[0] if form and values == 1 else None
+        entries[tag] = (values, value)
+    return entries
+
+
+def _tiff_header(data: bytes, what: str) -> Header:
+    try:
+        entries = _tiff_entries(data, what)
+    except struct.error:
+        raise _malformed("undecodable_image", f"{what}: TIFF without a readable image header (truncated?)") from None
+
+    def tag(number: int, name: str, default: int | None = None) -> int:
+        count, value = entries.get(number, (1, default))
+        if value is None or count != 1:
+            raise _malformed("undecodable_image", f"{what}: TIFF without a single readable {name} (tag {number})")
+        return value
+
+    width, height = tag(TIFF_WIDTH, "ImageWidth"), tag(TIFF_HEIGHT, "ImageLength")
+    samples = entries.get(TIFF_SAMPLES, (1, 1))[1]
+    if samples != 1:
+        return Header("tiff", width, height, samples)  # refused as wrong channels, never decoded
+    bits, sample_format = tag(TIFF_BITS, "BitsPerSample", 1), tag(TIFF_SAMPLE_FORMAT, "SampleFormat", 1)
+    compression = tag(TIFF_COMPRESSION, "Compression", 1)
+    if compression not in TIFF_COMPRESSIONS:
+        raise _unsupported(f"{what}: TIFF compression {compression} is not supported "
+                           f"({', '.join(sorted(set(TIFF_COMPRESSIONS.values())))} are)")
+    if tag(TIFF_PHOTOMETRIC, "PhotometricInterpretation", 1) not in (0, 1):
+        raise _invalid("wrong_channels", f"{what}: a depth TIFF must be single-channel grey (photometric 0 or 1)")
+    tile = None
+    if TIFF_TILE_WIDTH in entries or TIFF_TILE_HEIGHT in entries:
+        tile = (tag(TIFF_TILE_WIDTH, "TileWidth"), tag(TIFF_TILE_HEIGHT, "TileLength"))
+    dtype = TIFF_DEPTH_KINDS.get((bits, sample_format))
+    return Header("tiff", width, height, 1, bits, tile, None if dtype is None else np.dtype(dtype))
+
+
+def _npy_header(data: bytes, what: str) -> tuple[Header, tuple[int, ...], bool, int]:
+    """Header, shape, Fortran order and the offset of the array data."""
+    stream = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(stream)
+        reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran_order, dtype = reader(stream)
+    except (ValueError, SyntaxError, OverflowError, TypeError, RecursionError) as error:
+        raise _malformed("undecodable_image", f"{what}: unreadable .npy header ({error})") from None
+    if len(shape) != 2:
+        raise _invalid("wrong_channels", f"{what}: .npy depth must be a 2-D H x W array, got shape {shape}")
+    return Header("npy", int(shape[1]), int(shape[0]), 1, dtype=dtype), shape, fortran_order, stream.tell()
+
+
+def read_header(data: bytes, what: str = "image") -> Header:
+    """The declared format and size of an image file's bytes, without decoding it."""
+    if not data:
+        raise _malformed("empty_file", f"{what}: the file is empty")
+    kind = sniff(data)
+    if kind == "png":
+        return _png_header(data, what)
+    if kind == "jpeg":
+        return _jpeg_header(data, what)
+    if kind == "tiff":
+        return _tiff_header(data, what)
+    if kind == "npy":
+        return _npy_header(data, what)[0]
+    raise _unsupported(f"{what}: not a PNG, JPEG, TIFF or .npy file (not a readable image)")
+
+
+def _check_size(header: Header, what: str, max_pixels: int) -> None:
+    if header.width <= 0 or header.height <= 0:
+        raise _malformed("undecodable_image", f"{what}: declares an empty image ({header.width} x {header.height})")
+    if header.width * header.height > max_pixels:
+        raise ImageError("too_large", "too_many_pixels",
+                         f"{what}: {header.width} x {header.height} pixels is over the limit of {max_pixels} pixels")
+    if max(header.width, header.height) > MAX_SIDE:
+        raise ImageError("too_large", "too_many_pixels",
+                         f"{what}: {header.width} x {header.height} pixels has a side over the decoder's limit of "
+                         f"{MAX_SIDE} pixels")
+    if header.tile is not None and (header.tile[0] * header.tile[1] > max_pixels or min(header.tile) <= 0):
+        raise ImageError("too_large", "too_many_pixels",
+                         f"{what}: TIFF tiles of {header.tile[0]} x {header.tile[1]} pixels are over the limit of "
+                         f"{max_pixels} pixels")
+
+
+def _check_png_complete(data: bytes, what: str) -> None:
+    # A truncated file would otherwise decode into a partly grey image without complaint.
+    if PNG_END not in data[-32:]:
+        raise _malformed("truncated_image", f"{what}: PNG ends before its IEND chunk (truncated)")
+
+
+def _imdecode(data: bytes, what: str) -> np.ndarray:
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        image = None
+    if image is None:
+        raise _malformed("undecodable_image", f"{what}: the image data cannot be decoded (corrupt or truncated)")
+    return image
+
+
+def decode_rgb(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS, what: str = "rgb") -> np.ndarray:
+    """A colour image's bytes as uint8 H x W x 3 in RGB order."""
+    header = read_header(data, what)
+    if header.format not in ("png", "jpeg"):
+        raise _unsupported(f"{what}: must be PNG or JPEG, got {header.format.upper()}")
+    _check_size(header, what, max_pixels)
+    if header.bit_depth != 8:
+        raise _invalid("wrong_bit_depth", f"{what}: must be 8-bit, the file is {header.bit_depth}-bit")
+    if header.channels != 3:
+        raise _invalid("wrong_channels", f"{what}: must have 3 colour channels, the file has {header.channels}")
+    if header.format == "png":
+        _check_png_complete(data, what)
+    image = _imdecode(data, what)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise _invalid("wrong_channels", f"{what}: decodes to {image.shape} {image.dtype}, not H x W x 3 uint8")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB, dst=image)  # in place: no second full-size copy
+
+
+def _scaled(values: np.ndarray, depth_scale: float | None, what: str) -> np.ndarray:
+    if depth_scale is None:
+        raise _invalid("wrong_bit_depth", f"{what}: integer depth ({values.dtype}) needs a depth_scale in metres per unit")
+    if not depth_scale > 0:
+        raise ValueError(f"depth_scale must be > 0, got {depth_scale}")
+    return values.astype(np.float32) * np.float32(depth_scale)
+
+
+def decode_depth(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS, depth_scale: float | None = None,
+                 what: str = "depth") -> np.ndarray:
+    """A depth image's bytes as float32 H x W metres (holes kept as 0 / NaN for the inpainting).
+
+    Float data (TIFF, .npy) is metres; integer data (16-bit PNG, uint16 TIFF/.npy, e.g. a
+    RealSense z16 frame) needs ``depth_scale`` in metres per unit (0.001 for millimetres).
+    """
+    header = read_header(data, what)
+    _check_size(header, what, max_pixels)
+    if header.format == "jpeg":
+        raise _unsupported(f"{what}: JPEG cannot hold depth; send a 16-bit PNG, TIFF or .npy")
+    if header.format == "png":
+        if header.channels != 1 or header.bit_depth != 16:
+            raise _invalid("wrong_bit_depth", f"{what}: a depth PNG must be 16-bit single-channel (one channel), the "
+                                              f"file is {header.bit_depth}-bit with {header.channels} channel(s)")
+        _check_png_complete(data, what)
+        image = _imdecode(data, what)
+        if image.dtype != np.uint16 or image.ndim != 2:
+            raise _invalid("wrong_bit_depth", f"{what}: decodes to {image.shape} {image.dtype}, not H x W uint16")
+        return _scaled(image, depth_scale, what)
+    if header.format == "tiff":
+        if header.channels != 1:
+            raise _invalid("wrong_channels", f"{what}: a depth TIFF must have one channel, the file has "
+                                             f"{header.channels}")
+        if header.dtype is None:
+            raise _invalid("wrong_bit_depth", f"{what}: a depth TIFF must be float32 metres (or uint16), the file is "
+                                              f"{header.bit_depth}-bit")
+        image = _imdecode(data, what)
+        if image.ndim != 2 or image.dtype != header.dtype:
+            raise _invalid("wrong_channels", f"{what}: decodes to {image.shape} {image.dtype}, not H x W "
+                                             f"{header.dtype}")
+        return image if image.dtype == np.float32 else _scaled(image, depth_scale, what)
+    header, shape, fortran_order, offset = _npy_header(data, what)
+    dtype = header.dtype
+    if dtype not in (np.dtype("<f4"), np.dtype(">f4"), np.dtype("<u2"), np.dtype(">u2")):
+        raise _invalid("wrong_bit_depth", f"{what}: .npy depth must be float32 metres or uint16, got {dtype}")
+    count = shape[0] * shape[1]
+    if len(data) - offset < count * dtype.itemsize:
+        raise _malformed("truncated_image", f"{what}: the .npy data ends before its {shape[0]} x {shape[1]} values")
+    array = np.frombuffer(data, dtype, count, offset).reshape(shape, order="F" if fortran_order else "C")
+    if dtype.kind == "f":
+        return np.ascontiguousarray(array, dtype=np.float32)
+    return _scaled(array, depth_scale, what)
+
+
+# ----------------------------------------------------------------- files
 def _read_bytes(path) -> bytes:
     p = Path(path)
     if not p.is_file():
@@ -24,53 +354,14 @@ def _read_bytes(path) -> bytes:
     return p.read_bytes()
 
 
-def _decode(data: bytes, flags: int, what: str) -> np.ndarray:
-    if not data:
-        raise ValueError(f"{what}: empty data")
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
-    if image is None:
-        raise ValueError(f"{what}: not a readable image (OpenCV could not decode it)")
-    return image
-
-
-def decode_rgb(data: bytes, what: str = "rgb image") -> np.ndarray:
-    """Decode PNG/JPEG/... bytes into uint8 ``H x W x 3`` RGB (grey is replicated, alpha dropped)."""
-    bgr = _decode(data, cv2.IMREAD_COLOR, what)
-    if bgr.dtype != np.uint8:  # 16-bit colour PNGs: keep the high byte
-        bgr = (bgr // 257).astype(np.uint8)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
-
-def decode_depth(data: bytes, depth_scale: float | None = None, what: str = "depth image") -> np.ndarray:
-    """Decode a single-channel depth image into float32 metres ``H x W``.
-
-    Float images (TIFF) are taken as metres. Integer images (16-bit PNG, e.g. a RealSense z16
-    frame) need ``depth_scale`` in metres per unit (0.001 for millimetres).
-    """
-    depth = _decode(data, cv2.IMREAD_UNCHANGED, what)
-    if depth.ndim == 3:
-        if depth.shape[2] != 1:
-            raise ValueError(f"{what}: expected one channel, got {depth.shape[2]}")
-        depth = depth[:, :, 0]
-    if np.issubdtype(depth.dtype, np.floating):
-        if depth_scale is not None:
-            depth = depth * float(depth_scale)
-        return depth.astype(np.float32, copy=False)
-    if depth_scale is None:
-        raise ValueError(f"{what}: integer depth ({depth.dtype}) needs a depth_scale in metres per unit")
-    if not depth_scale > 0:
-        raise ValueError(f"depth_scale must be > 0, got {depth_scale}")
-    return (depth.astype(np.float32) * np.float32(depth_scale))
-
-
 def read_rgb(path) -> np.ndarray:
-    """uint8 ``H x W x 3`` in RGB order from an image file."""
+    """uint8 ``H x W x 3`` in RGB order from a PNG or JPEG file."""
     return decode_rgb(_read_bytes(path), what=str(path))
 
 
 def read_depth(path, depth_scale: float | None = None) -> np.ndarray:
     """float32 ``H x W`` depth in metres from a float TIFF (or an integer image with ``depth_scale``)."""
-    return decode_depth(_read_bytes(path), depth_scale, what=str(path))
+    return decode_depth(_read_bytes(path), depth_scale=depth_scale, what=str(path))
 
 
 def write_depth_tiff(path, depth) -> None:
