@@ -24,8 +24,8 @@ import numpy as np
 DEFAULT_MAX_PIXELS = 4096 * 4096
 # OpenCV's own limits (CV_IO_MAX_IMAGE_WIDTH / _HEIGHT): it refuses a wider or taller image.
 MAX_SIDE = 1 << 20
-# libjpeg's work grows with the number of scans, not pixels: a progressive encoder writes about 10.
-JPEG_MAX_SCANS = 32
+# libjpeg's work grows with scans x pixels (16 at 4096 x 4096: about 1 s); progressive encoders write about 10.
+JPEG_MAX_SCANS = 16
 REASONS = ("malformed", "unsupported", "too_large", "invalid")  # 400, 415, 413, 422 in the service
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -79,6 +79,7 @@ class Header:
     bit_depth: int | None = None
     tile: tuple[int, int] | None = None  # TIFF tile width, height (tiled files only)
     dtype: np.dtype | None = None  # what a depth TIFF or .npy decodes to
+    complete: bool = True  # False: the data ends before the image does (checked after the size)
 
 
 def sniff(data: bytes) -> str | None:
@@ -120,7 +121,7 @@ def _jpeg_scan_end(data: bytes, position: int) -> int:
 
 def _jpeg_header(data: bytes, what: str) -> Header:
     """The frame header, after walking every marker to the end of the image: the scans are counted
-    and the file must reach its end-of-image marker."""
+    and whether the file reaches its end-of-image marker is noted."""
     frame, scans, position = None, 0, 2
     while position + 2 <= len(data):
         if data[position] != 0xFF:
@@ -160,9 +161,8 @@ def _jpeg_header(data: bytes, what: str) -> Header:
         position = len(data)
     if frame is None:
         raise _malformed("undecodable_image", f"{what}: JPEG without a readable frame header (truncated?)")
-    if scans == 0 or position + 2 > len(data) or data[position + 1] != JPEG_EOI:
-        raise _malformed("truncated_image", f"{what}: JPEG ends before its end-of-image marker (truncated)")
-    return frame
+    complete = scans > 0 and position + 2 <= len(data) and data[position + 1] == JPEG_EOI
+    return Header("jpeg", frame.width, frame.height, frame.channels, frame.bit_depth, complete=complete)
 
 
 def _tiff_entries(data: bytes, what: str) -> dict[int, tuple[int, int]]:
@@ -259,10 +259,12 @@ def _check_size(header: Header, what: str, max_pixels: int) -> None:
                          f"{max_pixels} pixels")
 
 
-def _check_png_complete(data: bytes, what: str) -> None:
+def _check_complete(data: bytes, header: Header, what: str) -> None:
     # A truncated file would otherwise decode into a partly grey image without complaint.
-    if PNG_END not in data[-32:]:
+    if header.format == "png" and PNG_END not in data[-32:]:
         raise _malformed("truncated_image", f"{what}: PNG ends before its IEND chunk (truncated)")
+    if not header.complete:
+        raise _malformed("truncated_image", f"{what}: JPEG ends before its end-of-image marker (truncated)")
 
 
 def _imdecode(data: bytes, what: str) -> np.ndarray:
@@ -285,8 +287,7 @@ def decode_rgb(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS, what: str = "r
         raise _invalid("wrong_bit_depth", f"{what}: must be 8-bit, the file is {header.bit_depth}-bit")
     if header.channels != 3:
         raise _invalid("wrong_channels", f"{what}: must have 3 colour channels, the file has {header.channels}")
-    if header.format == "png":
-        _check_png_complete(data, what)
+    _check_complete(data, header, what)
     image = _imdecode(data, what)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise _invalid("wrong_channels", f"{what}: decodes to {image.shape} {image.dtype}, not H x W x 3 uint8")
@@ -316,7 +317,7 @@ def decode_depth(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS, depth_scale:
         if header.channels != 1 or header.bit_depth != 16:
             raise _invalid("wrong_bit_depth", f"{what}: a depth PNG must be 16-bit single-channel (one channel), the "
                                               f"file is {header.bit_depth}-bit with {header.channels} channel(s)")
-        _check_png_complete(data, what)
+        _check_complete(data, header, what)
         image = _imdecode(data, what)
         if image.dtype != np.uint16 or image.ndim != 2:
             raise _invalid("wrong_bit_depth", f"{what}: decodes to {image.shape} {image.dtype}, not H x W uint16")
@@ -357,6 +358,17 @@ def _read_bytes(path) -> bytes:
 def read_rgb(path) -> np.ndarray:
     """uint8 ``H x W x 3`` in RGB order from a PNG or JPEG file."""
     return decode_rgb(_read_bytes(path), what=str(path))
+
+
+def read_mask(path) -> np.ndarray:
+    """uint8 ``H x W`` from an 8-bit single-channel PNG (an object mask, 0 = background)."""
+    data, what = _read_bytes(path), str(path)
+    header = read_header(data, what)
+    if header.format != "png" or header.channels != 1 or header.bit_depth != 8:
+        raise _invalid("wrong_channels", f"{what}: a mask must be an 8-bit single-channel PNG")
+    _check_size(header, what, DEFAULT_MAX_PIXELS)
+    _check_complete(data, header, what)
+    return _imdecode(data, what)
 
 
 def read_depth(path, depth_scale: float | None = None) -> np.ndarray:

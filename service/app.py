@@ -29,7 +29,7 @@ from starlette.requests import ClientDisconnect
 from grasp.rectangle import Grasp
 from service.errors import ServiceError, bad_request, unprocessable, unsupported
 from service.images import decode_rgb
-from service.limits import BodyLimitMiddleware
+from service.limits import AdmissionMiddleware, BodyLimitMiddleware, SecurityHeadersMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.overlay import draw_grasps
 from service.pipeline import handle_grasp
@@ -41,6 +41,7 @@ from service.settings import REPO_ROOT, Settings
 API_KEY_HEADER = "X-API-Key"
 STATIC_DIR = REPO_ROOT / "service" / "static"  # the page at GET / (plain HTML + JS, no build step)
 IMAGE_PARTS = ("rgb", "depth")
+ADMITTED_PATHS = ("/grasp", "/grasp/overlay")  # the routes that hold an upload and a worker
 ERROR_RESPONSES = {
     status: {"model": ErrorResponse, "description": description}
     for status, description in [
@@ -49,7 +50,7 @@ ERROR_RESPONSES = {
         (413, "Body over the size limit, or an image over the pixel limit."),
         (415, "Unsupported content type or image format."),
         (422, "Invalid parameter, wrong channels or bit depth, size mismatch, ROI outside the image, no valid depth."),
-        (503, "The model is not loaded yet."),
+        (503, "The model is not loaded yet, or the service is busy (see Retry-After)."),
     ]
 }
 GRASP_REQUEST_BODY = {
@@ -136,7 +137,8 @@ def _base64(value: str, part: str) -> bytes:
 async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, bytes, GraspOptions]:
     try:
         document = json.loads(await request.body())
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
+    # ValueError also covers an integer over Python's digit limit, not only malformed JSON.
+    except (ValueError, RecursionError) as error:
         raise bad_request("invalid_json", f"the body is not valid JSON: {error}") from None
     if not isinstance(document, dict):
         raise bad_request("invalid_json", "the JSON body must be an object with fields 'rgb' and 'depth'")
@@ -188,6 +190,7 @@ def page() -> FileResponse:
     return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
 
+@router.head("/health", include_in_schema=False)  # probes and load balancers that check with HEAD
 @router.get("/health", response_model=Health, tags=["operations"], summary="The process is alive")
 def health() -> Health:
     return Health()
@@ -228,7 +231,7 @@ async def grasp(request: Request, options: Annotated[GraspOptions, Query()],
     rgb, depth, options = await _grasp_inputs(request, options)
     work = partial(handle_grasp, runner, rgb, depth, options, settings.max_pixels, settings.gripper)
     response = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
-    request.app.state.metrics.observe_stages(response.timing_ms.model_dump())
+    request.app.state.metrics.observe_grasp(response.timing_ms.model_dump(), len(response.grasps))
     return response
 
 
@@ -306,6 +309,11 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
         version="1.0.0",
         summary="Planar grasp detection from RGB-D images (CFFGN, Li & Zheng, Sensors 2024), on CPU.",
         lifespan=lifespan,
+        # No Swagger UI or ReDoc: FastAPI loads them from a CDN, which an offline edge PC cannot reach;
+        # /openapi.json is the reference. No slash redirects: Starlette builds them from the client's Host.
+        docs_url=None,
+        redoc_url=None,
+        redirect_slashes=False,
     )
     app.state.settings = settings
     app.state.runner = runner
@@ -314,7 +322,10 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     _install_error_handlers(app)
     _document_optional_api_key(app)
-    # Added last = outermost: metrics see everything, the body limit runs before any route reads.
+    # Added last = outermost: metrics and the security headers see every answer, admission refuses
+    # work beyond the memory budget before its body is read, the body limit runs before any route reads.
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(AdmissionMiddleware, capacity=settings.workers + settings.queue, paths=ADMITTED_PATHS)
+    app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, known_paths=lambda: app.openapi()["paths"])
     return app

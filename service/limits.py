@@ -1,22 +1,36 @@
-"""Request body limit as pure ASGI middleware: a declared Content-Length over the limit is refused
-before anything is read, and a streamed (chunked) body is counted as it arrives and refused as soon
-as it passes the limit; the rest is never read. The answer is a 413 JSON error."""
+"""Limits as pure ASGI middleware, each answering with the service's JSON error.
+
+Body limit: a declared Content-Length over the limit is refused before anything is read, and a
+streamed (chunked) body is counted as it arrives and refused as soon as it passes the limit; the
+rest is never read (413). Starlette's own RequestBodyLimitMiddleware is not used: it answers a
+declared over-limit length with a plain-text 413 of its own, not the API's JSON error body.
+
+Admission: at most ``capacity`` requests to the upload routes at once (each holds its body, then a
+worker's decoded images), so peak memory stays within the budget; the next one is refused with 503
+and Retry-After before its body is read.
+
+Security headers: no MIME sniffing, no framing, on every answer.
+"""
 from __future__ import annotations
 
 import json
+
+RETRY_AFTER_SECONDS = 1
+SECURITY_HEADERS = [(b"x-content-type-options", b"nosniff"), (b"x-frame-options", b"DENY"),
+                    (b"content-security-policy", b"frame-ancestors 'none'")]
 
 
 def _error_body(code: str, detail: str) -> bytes:
     return json.dumps({"error": code, "detail": detail}).encode()
 
 
-async def send_json_error(send, status: int, code: str, detail: str) -> None:
+async def send_json_error(send, status: int, code: str, detail: str, headers=()) -> None:
     body = _error_body(code, detail)
     await send({
         "type": "http.response.start",
         "status": status,
         "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                    (b"connection", b"close")],
+                    (b"connection", b"close"), *headers],
     })
     await send({"type": "http.response.body", "body": body})
 
@@ -75,3 +89,43 @@ class BodyLimitMiddleware:
         except Exception:
             if not refused:
                 raise
+
+
+class AdmissionMiddleware:
+    def __init__(self, app, capacity: int, paths: tuple[str, ...]):
+        self.app = app
+        self.capacity = capacity
+        self.paths = paths
+        self.admitted = 0  # one event loop: no lock needed
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope.get("path") not in self.paths:
+            await self.app(scope, receive, send)
+            return
+        if self.admitted >= self.capacity:
+            await send_json_error(send, 503, "busy",
+                                  f"the service is processing {self.capacity} requests already; retry shortly",
+                                  [(b"retry-after", str(RETRY_AFTER_SECONDS).encode())])
+            return
+        self.admitted += 1
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            self.admitted -= 1
+
+
+class SecurityHeadersMiddleware:
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_headers(message):
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), *SECURITY_HEADERS]}
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)

@@ -10,6 +10,8 @@ from prometheus_client.exposition import CONTENT_TYPE_LATEST
 LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
 STAGES = ("decode", "preprocess", "inference", "postprocess", "total")
 UNMATCHED_ROUTE = "unmatched"  # keeps the label set small whatever paths clients try
+METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
+OTHER_METHOD = "other"  # whatever method string a client makes up
 
 
 class Metrics:
@@ -26,10 +28,13 @@ class Metrics:
         self.grasps = Counter("cffgn_grasps", "Grasps returned.", registry=self.registry)
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
+        method = method if method in METHODS else OTHER_METHOD
         self.requests.labels(route=route, method=method, status=str(status)).inc()
         self.latency.labels(route=route).observe(seconds)
 
-    def observe_stages(self, timing_ms: dict[str, float]) -> None:
+    def observe_grasp(self, timing_ms: dict[str, float], grasps: int) -> None:
+        """One answered POST /grasp: its stages' latencies and the grasps it returned."""
+        self.grasps.inc(grasps)
         for stage in STAGES:
             if stage in timing_ms:
                 self.stages.labels(stage=stage).observe(timing_ms[stage] / 1000)

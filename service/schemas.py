@@ -14,6 +14,8 @@ from service.settings import gripper_field
 MAPS_ENCODING = "float16-base64"
 ROI_PATTERN = r"^\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*$"
 MAX_SIZE = 2048
+# Focal lengths in pixels: below this a pose (pixels * metres / fx) can overflow to infinity.
+MIN_FOCAL = 1e-6
 
 
 def _numbers(value, count: int, name: str) -> list[float]:
@@ -25,7 +27,10 @@ def _numbers(value, count: int, name: str) -> list[float]:
         except ValueError:
             raise ValueError(f"{name} must be {count} comma-separated numbers, got {value!r}") from None
     else:
-        numbers = [float(v) for v in value]
+        try:
+            numbers = [float(v) for v in value]
+        except OverflowError:  # an integer like 10**400 has no float
+            raise ValueError(f"{name} must contain finite numbers only") from None
     if len(numbers) != count:
         raise ValueError(f"{name} must have {count} numbers, got {len(numbers)}")
     if not all(np.isfinite(numbers)):
@@ -72,8 +77,8 @@ class GraspOptions(BaseModel):
         MAPS_ENCODING, description="'none' to leave the maps out of the response.")
     depth_scale: float = Field(0.001, gt=0, le=1000,
                                description="Metres per unit of integer depth (16-bit PNG, uint16 .npy/TIFF).")
-    fx: float | None = Field(None, gt=0, description="Focal length in pixels (x), of the image as sent.")
-    fy: float | None = Field(None, gt=0, description="Focal length in pixels (y).")
+    fx: float | None = Field(None, ge=MIN_FOCAL, description="Focal length in pixels (x), of the image as sent.")
+    fy: float | None = Field(None, ge=MIN_FOCAL, description="Focal length in pixels (y).")
     cx: float | None = Field(None, ge=-1e6, le=1e6, description="Principal point, pixels (x).")
     cy: float | None = Field(None, ge=-1e6, le=1e6, description="Principal point, pixels (y).")
     camera_to_base: str | None = Field(

@@ -163,7 +163,7 @@ def test_gripper_settings_from_the_environment():
             Settings.from_env({"CFFGN_GRIPPER_FINGER_WIDTH": bad})
 
 
-@pytest.mark.parametrize("focal", [1e-300, 1e-6, 1e6, 1e300])
+@pytest.mark.parametrize("focal", [1e-6, 1e-3, 1e6, 1e300])
 def test_absurd_intrinsics_are_served_not_a_server_error(client, blocked_scene, focal):
     intrinsics = {"fx": focal, "fy": focal, "cx": 320, "cy": 240}
     for size in ("auto", 224):

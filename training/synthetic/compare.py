@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from grasp.imageio import read_depth, read_rgb
+from grasp.imageio import read_depth, read_mask, read_rgb
 from training.data.cornell import read_cornell_rectangles
 from training.data.jacquard import read_jacquard_grasps
 from training.synthetic.dataset import scene_seed
@@ -96,7 +96,7 @@ def real_jacquard(root: Path, kind: str):
     rows, grasps, rgb = [], [], []
     for tiff in sorted(root.rglob(f"*_{kind}_depth.tiff")):
         stem = tiff.name[: -len(f"_{kind}_depth.tiff")]
-        mask = read_rgb(tiff.with_name(stem + "_mask.png"))[..., 0] == 0
+        mask = read_mask(tiff.with_name(stem + "_mask.png")) == 0
         rows.append(depth_figures(read_depth(tiff), table=mask))
         grasps.append(grasp_figures(read_jacquard_grasps(tiff.with_name(stem + "_grasps.txt"))))
         rgb.append(float(read_rgb(tiff.with_name(stem + "_RGB.png")).mean()))
