@@ -299,7 +299,9 @@ def _scaled(values: np.ndarray, depth_scale: float | None, what: str) -> np.ndar
         raise _invalid("wrong_bit_depth", f"{what}: integer depth ({values.dtype}) needs a depth_scale in metres per unit")
     if not depth_scale > 0:
         raise ValueError(f"depth_scale must be > 0, got {depth_scale}")
-    return values.astype(np.float32) * np.float32(depth_scale)
+    metres = values.astype(np.float32)
+    metres *= np.float32(depth_scale)  # in place: no second full-size array
+    return metres
 
 
 def decode_depth(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS, depth_scale: float | None = None,

@@ -2,13 +2,14 @@
 
 Hypercorn rather than uvicorn because it bounds what a client can hold: uvicorn never times out a
 connection before its first request nor a request whose headers or body stop half way, Hypercorn
-closes an idle connection (headers included) after its keep-alive timeout, a stalled read after
-its read timeout, and stops waiting for requests in flight after its graceful timeout on SIGTERM.
+closes an idle connection (headers included) after its keep-alive timeout and stops waiting for
+requests in flight after its graceful timeout on SIGTERM. A stalled body is the app's to time out
+(service/limits.py): Hypercorn's read timeout would also cut requests still being processed.
 """
 from __future__ import annotations
 
 import asyncio
-import logging
+import ctypes
 import sys
 
 from hypercorn.asyncio import serve
@@ -26,11 +27,34 @@ def server_config(settings: Settings) -> Config:
     host = f"[{settings.host}]" if ":" in settings.host else settings.host  # an IPv6 address
     config.bind = [f"{host}:{settings.port}"]
     config.keep_alive_timeout = settings.keep_alive_timeout
-    config.read_timeout = settings.read_timeout
     config.graceful_timeout = settings.shutdown_timeout
     config.accesslog = "-"
     config.errorlog = "-"
     return config
+
+
+def _return_freed_memory() -> None:
+    """glibc keeps freed blocks below its mmap threshold in its heaps, and raises that threshold (up
+    to 32 MB) each time a larger block is freed, so one 4096 x 4096 request left the process hundreds
+    of MB larger for good. A fixed threshold gives every large array its own mapping, unmapped when
+    freed."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc: its allocator is left as it is
+        return
+    m_mmap_threshold = -3  # mallopt's M_MMAP_THRESHOLD
+    libc.mallopt(m_mmap_threshold, 1 << 20)
+
+
+def _ignore_cancelled(loop: asyncio.AbstractEventLoop, context: dict) -> None:
+    # Connections still open when the graceful timeout ends are cancelled: expected, not an error.
+    if not isinstance(context.get("exception"), asyncio.CancelledError):
+        loop.default_exception_handler(context)
+
+
+async def _serve(app, config: Config) -> None:
+    asyncio.get_running_loop().set_exception_handler(_ignore_cancelled)
+    await serve(app, config)
 
 
 def main() -> int:
@@ -49,9 +73,9 @@ def main() -> int:
     except Exception as error:  # onnxruntime raises its own types for unreadable models
         print(f"error: cannot load the model {settings.model_path}: {error}".rstrip(), file=sys.stderr)
         return 2
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    _return_freed_memory()
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
-    asyncio.run(serve(create_app(settings, runner), server_config(settings)))
+    asyncio.run(_serve(create_app(settings, runner), server_config(settings)))
     print(SHUTDOWN_MESSAGE, file=sys.stderr, flush=True)
     return 0
 

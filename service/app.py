@@ -47,6 +47,7 @@ ERROR_RESPONSES = {
     for status, description in [
         (400, "Malformed request: missing part, undecodable or truncated image, bad base64 or JSON."),
         (401, "Missing or wrong API key (only when the service has one)."),
+        (408, "The request body stopped arriving for longer than the read timeout."),
         (413, "Body over the size limit, or an image over the pixel limit."),
         (415, "Unsupported content type or image format."),
         (422, "Invalid parameter, wrong channels or bit depth, size mismatch, ROI outside the image, no valid depth."),
@@ -322,10 +323,10 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     _install_error_handlers(app)
     _document_optional_api_key(app)
-    # Added last = outermost: metrics and the security headers see every answer, admission refuses
-    # work beyond the memory budget before its body is read, the body limit runs before any route reads.
-    app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
+    # Added last = outermost: metrics and the security headers see every answer, the body limit and
+    # its timeout run before anything reads, admission refuses work beyond the memory budget.
     app.add_middleware(AdmissionMiddleware, capacity=settings.workers + settings.queue, paths=ADMITTED_PATHS)
+    app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes, read_timeout=settings.read_timeout)
     app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, known_paths=lambda: app.openapi()["paths"])
     return app

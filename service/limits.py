@@ -2,18 +2,23 @@
 
 Body limit: a declared Content-Length over the limit is refused before anything is read, and a
 streamed (chunked) body is counted as it arrives and refused as soon as it passes the limit; the
-rest is never read (413). Starlette's own RequestBodyLimitMiddleware is not used: it answers a
+rest is never read (413). A body that stops arriving for ``read_timeout`` seconds is answered 408
+(the server's own timeouts cover idle connections and headers, not a body the app is waiting for,
+and a server-wide read timeout would also cut requests still being processed). Starlette's own RequestBodyLimitMiddleware is not used: it answers a
 declared over-limit length with a plain-text 413 of its own, not the API's JSON error body.
 
 Admission: at most ``capacity`` requests to the upload routes at once (each holds its body, then a
-worker's decoded images), so peak memory stays within the budget; the next one is refused with 503
-and Retry-After before its body is read.
+worker's decoded images), so peak memory stays within the budget; the next one is answered 503 with
+Retry-After, its body read and dropped first (inside the body limit and its timeout) because most
+clients cannot read an answer that comes while they are still sending.
 
 Security headers: no MIME sniffing, no framing, on every answer.
 """
 from __future__ import annotations
 
 import json
+
+import anyio
 
 RETRY_AFTER_SECONDS = 1
 SECURITY_HEADERS = [(b"x-content-type-options", b"nosniff"), (b"x-frame-options", b"DENY"),
@@ -36,9 +41,10 @@ async def send_json_error(send, status: int, code: str, detail: str, headers=())
 
 
 class BodyLimitMiddleware:
-    def __init__(self, app, max_body_bytes: int):
+    def __init__(self, app, max_body_bytes: int, read_timeout: float | None = None):
         self.app = app
         self.limit = max_body_bytes
+        self.read_timeout = read_timeout
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -59,21 +65,32 @@ class BodyLimitMiddleware:
         received = 0
         refused = False
         started = False
+        body_complete = False
+
+        async def refuse(status: int, code: str, detail: str) -> dict:
+            nonlocal refused
+            refused = True
+            if not started:
+                await send_json_error(send, status, code, detail)
+            # To the app the client has gone; whatever it answers now is dropped below.
+            return {"type": "http.disconnect"}
 
         async def counting_receive():
-            nonlocal received, refused
+            nonlocal received, body_complete
             if refused:
                 return {"type": "http.disconnect"}
-            message = await receive()
+            if body_complete:  # waiting for the client to go away: no deadline
+                return await receive()
+            with anyio.move_on_after(self.read_timeout) as waited:
+                message = await receive()
+            if waited.cancelled_caught:
+                return await refuse(408, "request_timeout",
+                                    f"the request body stopped arriving for {self.read_timeout:g} s")
             if message["type"] == "http.request":
+                body_complete = not message.get("more_body", False)
                 received += len(message.get("body", b""))
                 if received > self.limit:
-                    refused = True
-                    if not started:
-                        await send_json_error(send, 413, "body_too_large",
-                                              f"the request body is over the limit of {self.limit} bytes")
-                    # To the app the client has gone; whatever it answers now is dropped below.
-                    return {"type": "http.disconnect"}
+                    return await refuse(413, "body_too_large", f"the request body is over the limit of {self.limit} bytes")
             return message
 
         async def guarded_send(message):
@@ -103,6 +120,11 @@ class AdmissionMiddleware:
             await self.app(scope, receive, send)
             return
         if self.admitted >= self.capacity:
+            message = {"more_body": True}
+            while message.get("more_body", False):
+                message = await receive()
+                if message["type"] == "http.disconnect":
+                    return
             await send_json_error(send, 503, "busy",
                                   f"the service is processing {self.capacity} requests already; retry shortly",
                                   [(b"retry-after", str(RETRY_AFTER_SECONDS).encode())])

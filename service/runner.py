@@ -164,6 +164,9 @@ class GraspRunner:
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # No memory arena: it keeps the largest inference's buffers (about 450 MB at size 2048) for
+        # good, per thread; without it they are freed after each run, at no cost at the usual sizes.
+        options.enable_cpu_mem_arena = False
         content = path.read_bytes()
         self.session = ort.InferenceSession(content, sess_options=options, providers=["CPUExecutionProvider"])
         self.input_name = self.session.get_inputs()[0].name

@@ -73,9 +73,13 @@ class Settings(BaseSettings):
             if environ is None:
                 return cls()
             # model_validate reads only the mapping given, never os.environ.
-            variables = {choice for field in cls.model_fields.values() for choice in field.validation_alias.choices}
             return cls.model_validate({name: value for name, value in environ.items()
-                                       if name in variables and value.strip()})
+                                       if name in ENVIRONMENT and value.strip()})
         except ValidationError as error:
             problems = "; ".join(f"{e['loc'][0]}={e.get('input')!r}: {e['msg']}" for e in error.errors())
             raise ValueError(f"invalid service settings: {problems}") from None
+
+
+# Environment variable -> field name.
+ENVIRONMENT = {variable: name for name, field in Settings.model_fields.items()
+               for variable in field.validation_alias.choices}

@@ -43,19 +43,27 @@ spec:
               value: "2"
             - name: CFFGN_WORKERS
               value: "2"
+            - name: CFFGN_QUEUE
+              value: "4"
+            # Under the pod's grace period (30 s): SIGTERM exits within this, whatever clients do.
+            - name: CFFGN_SHUTDOWN_TIMEOUT
+              value: "8"
             - name: CFFGN_API_KEY
               valueFrom:
                 secretKeyRef:
                   name: cffgn-api-key
                   key: key
                   optional: true
+          # Memory for the settings above (docs/service.md, "Memory"): about 130 MiB at rest, up to
+          # 560 MiB per worker (a 4096 x 4096 image at size 2048) and 90 MiB per admitted request
+          # (a 32 MB body): 130 + 2 x 560 + 6 x 90 = 1790 MiB at most. More workers or queue: raise it.
           resources:
             requests:
               cpu: "1"
-              memory: 512Mi
+              memory: 1Gi
             limits:
               cpu: "2"
-              memory: 1Gi
+              memory: 2Gi
           startupProbe:
             httpGet:
               path: /health
