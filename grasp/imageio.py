@@ -220,7 +220,7 @@ def _npy_header(data: bytes, what: str) -> tuple[Header, tuple[int, ...], bool, 
         version = np.lib.format.read_magic(stream)
         reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
         shape, fortran_order, dtype = reader(stream)
-    except (ValueError, SyntaxError, OverflowError, TypeError, RecursionError) as error:
+    except Exception as error:  # numpy's header parser raises many kinds (tokenize's, ast's, its own)
         raise _malformed("undecodable_image", f"{what}: unreadable .npy header ({error})") from None
     if len(shape) != 2:
         raise _invalid("wrong_channels", f"{what}: .npy depth must be a 2-D H x W array, got shape {shape}")
