@@ -8,84 +8,22 @@ files of the hardening review are checked one by one, with the time each takes.
 """
 from __future__ import annotations
 
-import io
 import struct
 import time
-import zlib
 
-import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from grasp.imageio import JPEG_MAX_SCANS, MAX_SIDE, REASONS, ImageError, decode_depth, decode_rgb
+from tests.test_reliability_support import (jpeg_file, npy_file, npy_with_header, png_file, repeated_scans,
+                                            tiff_declaring, tiff_entry_offsets, tiff_file, tiff_with_a_second_size,
+                                            with_tiff_tag)
 
 MAX_PIXELS = 64 * 64  # small, so that an array over the limit would show
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 QUICK_SECONDS = 0.5  # what refusing a hostile file may take, on a busy 2-core machine
-
-
-# ----------------------------------------------------------------- building files
-def _chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
-
-
-def png_file(width: int, height: int, bit_depth: int = 8, colour_type: int = 2, rows: bytes | None = None) -> bytes:
-    """A PNG with a correct CRC whatever its header says (so libpng gets past the chunk checks)."""
-    if rows is None:
-        rows = b"".join(b"\x00" + bytes(width * 3) for _ in range(height))
-    header = struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
-    return PNG_SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(rows)) + _chunk(b"IEND", b"")
-
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def jpeg_file(width: int = 40, height: int = 30, progressive: bool = False) -> bytes:
-    image = np.random.default_rng(width * height).integers(0, 256, (height, width, 3), dtype=np.uint8)
-    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_PROGRESSIVE, int(progressive)])
-    assert ok
-    return data.tobytes()
-
-
-def tiff_file(array: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".tiff", array)
-    assert ok
-    return data.tobytes()
-
-
-def tiff_entry_offsets(data: bytes) -> dict[int, int]:
-    """Tag -> byte offset of its 12-byte entry in the first IFD (little-endian files, as OpenCV writes)."""
-    (ifd,) = struct.unpack("<I", data[4:8])
-    (count,) = struct.unpack("<H", data[ifd:ifd + 2])
-    return {struct.unpack("<H", data[ifd + 2 + 12 * i:ifd + 4 + 12 * i])[0]: ifd + 2 + 12 * i for i in range(count)}
-
-
-def with_tiff_tag(data: bytes, tag: int, value: int, as_tag: int | None = None) -> bytes:
-    """``data`` with the entry of ``tag`` set to one LONG ``value`` (renamed ``as_tag``: a duplicate)."""
-    at = tiff_entry_offsets(data)[tag]
-    entry = struct.pack("<HHII", tag if as_tag is None else as_tag, 4, 1, value)
-    return data[:at] + entry + data[at + 12:]
-
-
-def npy_file(array: np.ndarray) -> bytes:
-    stream = io.BytesIO()
-    np.save(stream, array)
-    return stream.getvalue()
-
-
-def npy_with_header(header: str, payload: bytes) -> bytes:
-    text = header.encode("latin1")
-    padding = (-(len(text) + 11)) % 64
-    text += b" " * padding + b"\n"
-    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(text)) + text + payload
-
-
-def repeated_scans(data: bytes, copies: int) -> bytes:
-    """A progressive JPEG with its last scan repeated ``copies`` more times (the scan-count bomb)."""
-    last = data.rfind(b"\xff\xda")
-    return data[:-2] + data[last:-2] * copies + b"\xff\xd9"
 
 
 # ----------------------------------------------------------------- what every input must do
@@ -194,21 +132,16 @@ def refused(decode, data: bytes, max_pixels: int = 4096 * 4096) -> ImageError:
 
 
 def test_tiff_with_a_second_size_tag_is_refused_before_decoding():
-    # Declares 10 x 10, then 8000 x 8000 in a second ImageWidth/ImageLength: libtiff took the first.
-    data = tiff_file(np.zeros((10, 10), np.float32))
-    data = with_tiff_tag(with_tiff_tag(data, 262, 8000, as_tag=256), 277, 8000, as_tag=257)
-    error = refused(decode_depth, data)
+    # libtiff took the first size, a header check that keeps the last one the second.
+    error = refused(decode_depth, tiff_with_a_second_size())
     assert (error.reason, error.code) == ("malformed", "undecodable_image") and "twice" in error.detail
 
 
 def test_tiff_samples_bits_and_format_are_checked_before_decoding():
     # 4096 x 4096 x 4 float64 (512 MB decoded) from a few bytes: refused on its header.
-    data = tiff_file(np.zeros((4, 4, 4), np.float64))
-    data = with_tiff_tag(with_tiff_tag(data, 256, 4096), 257, 4096)
-    error = refused(decode_depth, data)
+    error = refused(decode_depth, tiff_declaring(4096, 4096, np.zeros((4, 4, 4), np.float64)))
     assert (error.reason, error.code) == ("invalid", "wrong_channels") and "4" in error.detail
-    data = with_tiff_tag(with_tiff_tag(tiff_file(np.zeros((4, 4), np.float64)), 256, 4096), 257, 4096)
-    error = refused(decode_depth, data)
+    error = refused(decode_depth, tiff_declaring(4096, 4096, np.zeros((4, 4), np.float64)))
     assert (error.reason, error.code) == ("invalid", "wrong_bit_depth") and "64-bit" in error.detail
 
 

@@ -1,7 +1,9 @@
-"""The service as a LIVE uvicorn process on loopback (``python -m service``): schemathesis against the
-committed OpenAPI document, a corpus of bad inputs (each answered with its documented 4xx, and a
-good request still served after each), bounded load (no error, bounded memory growth), and faults
-(missing or corrupt model, SIGTERM under load).
+"""The service as a LIVE Hypercorn process on loopback (``python -m service``): schemathesis against the
+committed OpenAPI document, a corpus of bad and hostile inputs (each answered with its documented 4xx
+within 2 s, and a good request still served after each), bounded load (no error, bounded memory
+growth), peak memory at the defaults under the Kubernetes limit, connection abuse (idle, half-sent
+headers and bodies closed, admission refusals), headers and metrics labels, and faults (missing or
+corrupt model, SIGTERM under load or with a body that never ends).
 
 Short inside `make test`; `make reliability` (CFFGN_RELIABILITY=long) runs the load for 60 s and
 schemathesis with more examples. Load figures go to tests/artifacts/reliability-load.json.
@@ -14,6 +16,7 @@ import io
 import json
 import os
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -29,14 +32,17 @@ import pytest
 from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, resident_kib
+from service.__main__ import SHUTDOWN_MESSAGE
 from service.settings import REPO_ROOT
-from tests.test_reliability_support import artifacts_dir, png_bytes, service_model
+from tests.test_reliability_support import (artifacts_dir, jpeg_file, png_bytes, png_file, repeated_scans,
+                                            service_model, tiff_declaring, tiff_with_a_second_size)
 
 LONG = os.environ.get("CFFGN_RELIABILITY") == "long"
 LOAD_SECONDS = 60.0 if LONG else 10.0
 WARMUP_SECONDS = 10.0 if LONG else 3.0
 SCHEMATHESIS_EXAMPLES = 300 if LONG else 25
 BODY_LIMIT = 1024 * 1024  # small, so that the oversized body is cheap to send
+ANSWER_SECONDS = 2.0  # the most any bad or hostile request may take to be answered
 OPENAPI = REPO_ROOT / "openapi" / "openapi.json"
 
 GOOD_RGB = (EXAMPLE_DIR / EXAMPLE_RGB).read_bytes()
@@ -189,6 +195,24 @@ CORPUS = {
                                              "camera_to_base": ",".join(["2"] * 16)}}, 422, "invalid_parameter"),
     "unknown parameter": ({MULTIPART: {"rgb": GOOD_RGB, "depth": GOOD_DEPTH}, "params": {"colour": "red"}}, 422,
                           "invalid_parameter"),
+    # The hardening review's hostile inputs.
+    "TIFF with a second ImageWidth/ImageLength": ({MULTIPART: {"rgb": GOOD_RGB, "depth": tiff_with_a_second_size()}},
+                                                  400, "undecodable_image"),
+    "TIFF declaring 4096 x 4096 x 4 float64": ({MULTIPART: {"rgb": GOOD_RGB, "depth": tiff_declaring(
+        4096, 4096, np.zeros((4, 4, 4), np.float64))}}, 422, "wrong_channels"),
+    "progressive JPEG with 300 scans": ({MULTIPART: {"rgb": repeated_scans(jpeg_file(40, 30, progressive=True),
+                                                                           300), "depth": GOOD_DEPTH}},
+                                        422, "too_many_scans"),
+    "truncated JPEG": ({MULTIPART: {"rgb": jpeg_file(WIDTH, HEIGHT)[:3000], "depth": GOOD_DEPTH}}, 400,
+                       "truncated_image"),
+    "PNG 2,000,000 pixels wide": ({MULTIPART: {"rgb": png_file(2_000_000, 1), "depth": GOOD_DEPTH}}, 413,
+                                  "too_many_pixels"),
+    "JSON integer of 5000 digits": ({"content": b'{"rgb": "", "depth": "", "top_k": ' + b"7" * 5000 + b"}",
+                                     "headers": {"content-type": "application/json"}}, 400, "invalid_json"),
+    "roi holding 10**400": ({"content": _json_body(_b64(GOOD_RGB), _b64(GOOD_DEPTH), roi=[10**400, 0, 8, 8]),
+                             "headers": {"content-type": "application/json"}}, 422, "invalid_parameter"),
+    "fx=fy=1e-310": ({MULTIPART: {"rgb": GOOD_RGB, "depth": GOOD_DEPTH},
+                      "params": {"fx": "1e-310", "fy": "1e-310", "cx": 160, "cy": 120}}, 422, "invalid_parameter"),
 }
 
 
@@ -203,8 +227,11 @@ def _send(url: str, path: str, request: dict) -> httpx.Response:
 @pytest.mark.parametrize("case", list(CORPUS))
 def test_bad_input_gets_its_documented_4xx_and_the_server_goes_on(server, case, path):
     request, status, code = CORPUS[case]
+    start = time.monotonic()
     response = _send(server.url, path, request)
+    elapsed = time.monotonic() - start
     assert response.status_code == status, (case, response.status_code, response.text[:300])
+    assert elapsed < ANSWER_SECONDS, f"{case}: answered after {elapsed:.1f} s"
     assert response.headers["content-type"].startswith("application/json")
     body = response.json()
     assert body["error"] == code, (case, body)
@@ -327,9 +354,183 @@ def test_sigterm_under_load_lets_the_requests_in_flight_finish(model, tmp_path):
             assert response.status_code == 200, response.text[:300]
             body = response.json()  # complete JSON: no half response
             assert len(body["maps"]["q"]) > 0 and body["timing_ms"]["total"] > 0
-        # uvicorn shuts down gracefully, then re-raises the signal: exit status 0 or "killed by SIGTERM".
-        assert returncode in (0, -signal.SIGTERM), server.output()[-2000:]
-        assert "Finished server process" in server.output(), server.output()[-2000:]
+        assert returncode == 0, server.output()[-2000:]
+        assert SHUTDOWN_MESSAGE in server.output(), server.output()[-2000:]
         with pytest.raises(httpx.TransportError):
             httpx.get(server.url + "/health", timeout=5)
         print(f"{after_signal} of 8 requests still in flight at SIGTERM, all answered; exit after {elapsed:.1f} s")
+
+
+# ----------------------------------------------------------------- headers, routes, metrics labels
+def test_answers_carry_the_security_headers_and_health_answers_head(server):
+    for response in (httpx.get(server.url + "/health"), httpx.head(server.url + "/health"),
+                     httpx.get(server.url + "/nowhere"), post_good(server.url)):
+        assert response.headers["x-content-type-options"] == "nosniff", response.headers
+        assert response.headers["x-frame-options"] == "DENY"
+    head = httpx.head(server.url + "/health")
+    assert head.status_code == 200 and head.content == b""
+
+
+def test_static_does_not_redirect_to_the_clients_host_and_docs_need_no_cdn(server):
+    response = httpx.get(server.url + "/static", headers={"host": "attacker.example"})
+    assert response.status_code == 404 and "location" not in response.headers
+    assert response.json()["error"] == "not_found"
+    assert httpx.get(server.url + "/docs").status_code == 404  # Swagger UI would load from a CDN
+    assert httpx.get(server.url + "/openapi.json").json()["info"]["title"]
+    page = httpx.get(server.url + "/").text
+    assert "http://" not in page and "https://" not in page  # the page loads nothing from elsewhere
+
+
+def test_metrics_labels_stay_bounded_and_grasps_are_counted(server):
+    def metrics() -> str:
+        return httpx.get(server.url + "/metrics").text
+
+    def grasps_total(text: str) -> float:
+        return float(next(line.split()[-1] for line in text.splitlines() if line.startswith("cffgn_grasps_total ")))
+
+    before = metrics()
+    with httpx.Client() as client:
+        for index in range(300):
+            client.request(f"MADEUP{index}", server.url + f"/made-up-{index}")
+    after = metrics()
+    assert len(after) - len(before) < 2000, f"/metrics grew from {len(before)} to {len(after)} bytes"
+    assert 'method="other"' in after and "MADEUP" not in after
+    returned = len(post_good(server.url).json()["grasps"])
+    assert returned > 0 and grasps_total(metrics()) - grasps_total(after) == returned
+
+
+# ----------------------------------------------------------------- connection abuse
+CONNECTION_TIMEOUT = 1.0  # keep-alive and body read timeouts of the strict server, seconds
+
+
+@pytest.fixture(scope="module")
+def strict_server(model, tmp_path_factory):
+    """One worker, no queue and short timeouts: the limits show in a second or two."""
+    log = tmp_path_factory.mktemp("strict-server") / "server.log"
+    env = {"CFFGN_THREADS": "1", "CFFGN_WORKERS": "1", "CFFGN_QUEUE": "0",
+           "CFFGN_KEEP_ALIVE_TIMEOUT": str(CONNECTION_TIMEOUT), "CFFGN_READ_TIMEOUT": str(CONNECTION_TIMEOUT)}
+    with ServerProcess(model.path, log, env=env) as running:
+        yield running
+        assert running.process.poll() is None, f"the server died:\n{running.output()[-2000:]}"
+
+
+def _connect(server: ServerProcess, sent: bytes = b"") -> socket.socket:
+    connection = socket.create_connection(("127.0.0.1", server.port), timeout=30)
+    connection.sendall(sent)
+    return connection
+
+
+def _read_until_closed(connection: socket.socket) -> tuple[bytes, float]:
+    """Everything the server sends before it closes the connection, and when it closed it."""
+    start, received = time.monotonic(), b""
+    while chunk := connection.recv(65536):
+        received += chunk
+    connection.close()
+    return received, time.monotonic() - start
+
+
+HALF_HEADERS = b"GET /health HTTP/1.1\r\nHost: x\r\nX-Slow: "
+HALF_BODY = (b"POST /grasp HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 5000\r\n\r\n"
+             b'{"rgb": "')
+
+
+@pytest.mark.parametrize("sent", [b"", HALF_HEADERS, HALF_BODY], ids=["idle", "half-sent headers", "half-sent body"])
+def test_idle_and_half_sent_connections_are_closed(strict_server, sent):
+    connection = _connect(strict_server, sent)
+    received, closed_after = _read_until_closed(connection)
+    assert closed_after < CONNECTION_TIMEOUT + 2, f"closed after {closed_after:.1f} s"
+    if sent == HALF_BODY:  # a request the app had started on is answered, with the usual JSON error
+        assert received.startswith(b"HTTP/1.1 408") and b'"request_timeout"' in received, received[:300]
+    else:
+        assert received == b"", received[:300]
+    assert httpx.get(strict_server.url + "/health", timeout=5).status_code == 200
+
+
+def test_many_idle_connections_do_not_stop_health_and_are_all_closed(strict_server):
+    idle = [_connect(strict_server) for _ in range(300)]
+    assert httpx.get(strict_server.url + "/health", timeout=5).status_code == 200
+    closed = [_read_until_closed(connection)[1] for connection in idle]
+    assert max(closed) < CONNECTION_TIMEOUT + 3, f"the last idle connection closed after {max(closed):.1f} s"
+
+
+def test_requests_beyond_the_admission_capacity_get_503_with_retry_after(strict_server):
+    # The strict server admits one request at a time: a body that stalls holds the only place.
+    holder = _connect(strict_server, HALF_BODY)
+    time.sleep(0.2)
+    response = post_good(strict_server.url)
+    assert response.status_code == 503, response.text
+    assert response.json()["error"] == "busy" and int(response.headers["retry-after"]) >= 1
+    _read_until_closed(holder)  # 408 once the stalled body times out: the place is free again
+    assert_good(strict_server.url)
+
+
+def test_sigterm_exits_in_time_while_a_body_never_ends(model, tmp_path):
+    # The default shutdown timeout: the target is for the defaults.
+    with ServerProcess(model.path, tmp_path / "server.log", env={"CFFGN_THREADS": "1"}) as server:
+        chunked = (b"POST /grasp HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                   b"Transfer-Encoding: chunked\r\n\r\n")
+        connection = _connect(server, chunked)
+        signalled = time.monotonic()
+        server.process.send_signal(signal.SIGTERM)
+        while server.process.poll() is None and time.monotonic() - signalled < 15:
+            try:
+                connection.sendall(b"1\r\n \r\n")  # a byte every 0.2 s: never stalled, never finished
+            except OSError:
+                break
+            time.sleep(0.2)
+        returncode = server.process.wait(timeout=20)
+        exited_after = time.monotonic() - signalled
+        connection.close()
+        assert exited_after < 10, f"exited {exited_after:.1f} s after SIGTERM"
+        assert returncode == 0 and SHUTDOWN_MESSAGE in server.output(), server.output()[-2000:]
+        print(f"exit {exited_after:.1f} s after SIGTERM with a body that never ends")
+
+
+# ----------------------------------------------------------------- memory at the defaults
+def _kubernetes_memory_limit_mib() -> float:
+    import yaml
+
+    deployment = yaml.safe_load((REPO_ROOT / "docker" / "k8s" / "deployment.yaml").read_text())
+    (container,) = deployment["spec"]["template"]["spec"]["containers"]
+    limit = container["resources"]["limits"]["memory"]
+    units = {"Mi": 1, "Gi": 1024}
+    return float(limit[:-2]) * units[limit[-2:]]
+
+
+def _peak_resident_mib(pid: int) -> float:
+    status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
+    return int(status["VmHWM"].split()[0]) / 1024
+
+
+def test_peak_memory_at_the_defaults_stays_under_the_kubernetes_limit(model, tmp_path):
+    """The heaviest input inside the limits, on every worker and every queue place at once: images of
+    the pixel limit (4096 x 4096) at the largest network size, and JSON bodies near the body limit."""
+    side = 4096
+    rows, columns = np.mgrid[0:side, 0:side]
+    colour = np.dstack([columns % 256, rows % 256, (rows + columns) % 256]).astype(np.uint8)
+    heavy = {"rgb": ("rgb.jpg", cv2.imencode(".jpg", colour)[1].tobytes()),
+             "depth": ("depth.png", png_bytes((800 + (columns // 64) % 20).astype(np.uint16)))}
+    params = {"size": 2048, "roi": f"0,0,{side},{side}", "maps": "none"}
+    noise = np.random.default_rng(6).integers(0, 256, (2400, 3200, 3), dtype=np.uint8)
+    near_limit = json.dumps({"rgb": _b64(cv2.imencode(".png", noise)[1].tobytes()), "depth": _b64(GOOD_DEPTH)})
+    with ServerProcess(model.path, tmp_path / "server.log") as server:  # the defaults: 2 workers, 4 queued
+        assert 24e6 < len(near_limit) < 32 * 1024 * 1024
+
+        async def burst():
+            async with httpx.AsyncClient(timeout=300) as client:
+                work = [client.post(server.url + "/grasp", files=heavy, params=params) for _ in range(2)]
+                work += [client.post(server.url + "/grasp", content=near_limit,
+                                     headers={"content-type": "application/json"}) for _ in range(4)]
+                return await asyncio.gather(*work)
+
+        statuses = [r.status_code for r in asyncio.run(burst())]
+        peak = _peak_resident_mib(server.pid)
+        settled = resident_kib(server.pid) / 1024
+    limit = _kubernetes_memory_limit_mib()
+    figures = {"peak_rss_mib": round(peak), "rss_after_mib": round(settled), "kubernetes_limit_mib": limit,
+               "statuses": statuses}
+    (artifacts_dir() / "reliability-memory.json").write_text(json.dumps(figures, indent=1) + "\n")
+    print(json.dumps(figures))
+    # The JSON bodies' rgb and depth differ in size: 422 size_mismatch after decoding, as intended.
+    assert statuses == [200, 200, 422, 422, 422, 422], statuses
+    assert peak < limit, f"peak resident memory {peak:.0f} MiB is over the Kubernetes limit of {limit:.0f} MiB"
