@@ -59,7 +59,9 @@ async def load(url: str, rgb: bytes, depth: bytes, params: dict, concurrency: in
 
 def run_http_bench(model: Path, rgb: bytes, depth: bytes, threads: int, workers: int, seconds: float,
                    log: Path, concurrency=CONCURRENCY) -> dict:
-    env = {"CFFGN_THREADS": str(threads), "CFFGN_WORKERS": str(workers)}
+    # Every client admitted (none refused as busy): the bench measures throughput, not admission.
+    env = {"CFFGN_THREADS": str(threads), "CFFGN_WORKERS": str(workers),
+           "CFFGN_QUEUE": str(max(0, max(concurrency) - workers))}
     with ServerProcess(model, log, env=env) as server:
         runs = []
         for maps in MAPS_CHOICES:

@@ -58,7 +58,8 @@ def model(tmp_path_factory):
 @pytest.fixture(scope="module")
 def server(model, tmp_path_factory):
     log = tmp_path_factory.mktemp("reliability-server") / "server.log"
-    env = {"CFFGN_THREADS": "1", "CFFGN_WORKERS": "2", "CFFGN_MAX_BODY_BYTES": str(BODY_LIMIT)}
+    # Room for the 16 clients of the load test (admission itself is tested on the strict server).
+    env = {"CFFGN_THREADS": "1", "CFFGN_WORKERS": "2", "CFFGN_QUEUE": "14", "CFFGN_MAX_BODY_BYTES": str(BODY_LIMIT)}
     with ServerProcess(model.path, log, env=env) as running:
         yield running
         assert running.process.poll() is None, f"the server died:\n{running.output()[-2000:]}"
@@ -320,7 +321,8 @@ def test_a_corrupt_model_stops_the_start_with_a_clear_message(tmp_path):
 
 
 def test_sigterm_under_load_lets_the_requests_in_flight_finish(model, tmp_path):
-    env = {"CFFGN_THREADS": "1", "CFFGN_WORKERS": "2"}
+    # The 8 requests all admitted, and time for them on a busy machine (the bound is tested below).
+    env = {"CFFGN_THREADS": "1", "CFFGN_WORKERS": "2", "CFFGN_QUEUE": "6", "CFFGN_SHUTDOWN_TIMEOUT": "60"}
     with ServerProcess(model.path, tmp_path / "server.log", env=env) as server:
         # Heavy requests (the whole image at network size 1024, with maps) so that most are still being
         # served or queued behind the 2 workers when the signal comes.
