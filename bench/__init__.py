@@ -2,6 +2,6 @@
 
 Modules: ``models`` (where the ONNX models come from), ``scene`` (a synthetic 640 x 480 RGB-D
 scene and the page's bundled example), ``timing`` (percentiles), ``model_bench``, ``pipeline_bench``,
-``http_bench`` (the three parts), ``server`` (a real uvicorn process on loopback), ``report``
+``http_bench`` (the three parts), ``server`` (a real service process on loopback), ``report``
 (Markdown, JSON, plot, targets).
 """

@@ -1,4 +1,4 @@
-"""End to end over HTTP: the real server (``python -m service`` under uvicorn, loopback) answering
+"""End to end over HTTP: the real server (``python -m service`` under Hypercorn, loopback) answering
 POST /grasp with the 640 x 480 PNG pair, at concurrency 1 (sequential), 4 and 16, each for a
 bounded time, with ``maps=none`` and with the maps. The client runs on the same machine."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The real service as a child process on loopback (``python -m service`` under uvicorn), for the
+"""The real service as a child process on loopback (``python -m service`` under Hypercorn), for the
 HTTP benchmark and the reliability tests: start, wait for /ready, read its memory, stop it."""
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ class ServerProcess:
         raise RuntimeError(f"the server was not ready within {timeout:.0f} s:\n{self.output()[-2000:]}")
 
     def stop(self, timeout: float = 20.0) -> int:
-        """SIGTERM (uvicorn's graceful shutdown), SIGKILL if it has not exited after ``timeout``."""
+        """SIGTERM (a graceful shutdown), SIGKILL if it has not exited after ``timeout``."""
         if self.process is None or self.process.poll() is not None:
             return self.process.returncode if self.process else 0
         self.process.send_signal(signal.SIGTERM)

@@ -20,9 +20,10 @@ import cv2
 import httpx
 import numpy as np
 import pytest
-import uvicorn
+from hypercorn.asyncio import serve
 
 from service import client as grasp_client
+from service.__main__ import server_config
 from service.app import create_app
 from service.settings import Settings
 from tests.test_service_support import controlled_model_path, depth_png, depth_tiff, disc_scene, png
@@ -45,23 +46,36 @@ def _free_socket() -> socket.socket:
 
 @pytest.fixture(scope="module")
 def server(model_path):
-    """A uvicorn server in a thread; yields its base URL."""
-    settings = Settings(model_path=model_path, threads=1, workers=4, max_body_bytes=BODY_LIMIT)
+    """The app under Hypercorn (as ``python -m service`` serves it) in a thread; yields its base URL."""
+    settings = Settings(model_path=model_path, threads=1, workers=4, queue=28, max_body_bytes=BODY_LIMIT)
     sock = _free_socket()
     port = sock.getsockname()[1]
-    config = uvicorn.Config(create_app(settings), log_level="warning", lifespan="on")
-    instance = uvicorn.Server(config)
-    thread = threading.Thread(target=instance.run, kwargs={"sockets": [sock]}, daemon=True)
+    config = server_config(settings)
+    config.bind = [f"fd://{sock.detach()}"]  # Hypercorn owns (and closes) the socket from here
+    config.accesslog = None
+    stopping = threading.Event()
+
+    async def until_stopped():
+        while not stopping.is_set():
+            await asyncio.sleep(0.05)
+
+    thread = threading.Thread(target=lambda: asyncio.run(serve(create_app(settings), config,
+                                                               shutdown_trigger=until_stopped)), daemon=True)
     thread.start()
+    url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
-    while not instance.started:
+    while True:
+        try:
+            if httpx.get(url + "/ready", timeout=2).status_code == 200:
+                break
+        except httpx.TransportError:
+            pass
         if time.monotonic() > deadline or not thread.is_alive():
             pytest.fail("the test server did not start")
         time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}"
-    instance.should_exit = True
+    yield url
+    stopping.set()
     thread.join(timeout=10)
-    sock.close()
 
 
 def test_32_concurrent_requests_each_get_their_own_answer(server):
