@@ -36,6 +36,7 @@ NPY_SIGNATURE = b"\x93NUMPY"
 # JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic); they carry the size.
 JPEG_SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 JPEG_SOS, JPEG_EOI = 0xDA, 0xD9
+JPEG_BLOCK, JPEG_FILL = 8, 128  # libjpeg decodes the blocks a cut scan lacks as flat 128 grey
 PNG_COLOUR_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # colour type -> channels once decoded
 # TIFF tags the checks read, and the values libtiff (through OpenCV) decodes for depth.
 TIFF_WIDTH, TIFF_HEIGHT, TIFF_BITS, TIFF_COMPRESSION, TIFF_PHOTOMETRIC = 256, 257, 258, 259, 262
@@ -291,6 +292,9 @@ def decode_rgb(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS, what: str = "r
     image = _imdecode(data, what)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise _invalid("wrong_channels", f"{what}: decodes to {image.shape} {image.dtype}, not H x W x 3 uint8")
+    if header.format == "jpeg" and (image[-JPEG_BLOCK:, -JPEG_BLOCK:] == JPEG_FILL).all():
+        # Scan data cut short (then an end marker) is filled with empty blocks: exactly mid-grey.
+        raise _malformed("truncated_image", f"{what}: JPEG data ends before the image does (truncated)")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB, dst=image)  # in place: no second full-size copy
 
 

@@ -160,8 +160,9 @@ def test_progressive_jpeg_with_repeated_scans_is_refused_on_its_scan_count():
 
 def test_truncated_jpeg_is_refused():
     data = jpeg_file(320, 240)
-    error = refused(decode_rgb, data[:len(data) // 2])
-    assert (error.reason, error.code) == ("malformed", "truncated_image")
+    for cut in (data[:len(data) // 2], data[:len(data) // 2] + b"\xff\xd9"):  # with an end marker put back
+        error = refused(decode_rgb, cut)
+        assert (error.reason, error.code) == ("malformed", "truncated_image")
 
 
 def test_png_wider_than_the_decoder_says_why():
