@@ -130,10 +130,25 @@ class AdmissionMiddleware:
                                   [(b"retry-after", str(RETRY_AFTER_SECONDS).encode())])
             return
         self.admitted += 1
+        released = False
+
+        def release() -> None:
+            nonlocal released
+            if not released:
+                released = True
+                self.admitted -= 1
+
+        async def send_and_release(message):
+            # Freed before the answer's last byte goes out: a client that sends its next request
+            # as soon as it has the answer must find the place free.
+            if message["type"] == "http.response.body" and not message.get("more_body", False):
+                release()
+            await send(message)
+
         try:
-            await self.app(scope, receive, send)
+            await self.app(scope, receive, send_and_release)
         finally:
-            self.admitted -= 1
+            release()
 
 
 class SecurityHeadersMiddleware:
