@@ -125,8 +125,10 @@ def _jpeg_header(data: bytes, what: str) -> Header:
     and whether the file reaches its end-of-image marker is noted."""
     frame, scans, position = None, 0, 2
     while position + 2 <= len(data):
-        if data[position] != 0xFF:
-            raise _malformed("undecodable_image", f"{what}: JPEG with garbage where a marker should be")
+        if data[position] != 0xFF:  # stray bytes between segments: libjpeg skips them, and so does this
+            found = data.find(b"\xff", position)
+            position = len(data) if found < 0 else found
+            continue
         marker = data[position + 1]
         if marker == 0xFF:  # fill byte
             position += 1
