@@ -1,4 +1,4 @@
-"""End to end over HTTP: the real server (``python -m service`` under uvicorn, loopback) answering
+"""End to end over HTTP: the real server (``python -m service`` under Hypercorn, loopback) answering
 POST /grasp with the 640 x 480 PNG pair, at concurrency 1 (sequential), 4 and 16, each for a
 bounded time, with ``maps=none`` and with the maps. The client runs on the same machine."""
 from __future__ import annotations
@@ -59,7 +59,9 @@ async def load(url: str, rgb: bytes, depth: bytes, params: dict, concurrency: in
 
 def run_http_bench(model: Path, rgb: bytes, depth: bytes, threads: int, workers: int, seconds: float,
                    log: Path, concurrency=CONCURRENCY) -> dict:
-    env = {"CFFGN_THREADS": str(threads), "CFFGN_WORKERS": str(workers)}
+    # Every client admitted (none refused as busy): the bench measures throughput, not admission.
+    env = {"CFFGN_THREADS": str(threads), "CFFGN_WORKERS": str(workers),
+           "CFFGN_QUEUE": str(max(0, max(concurrency) - workers))}
     with ServerProcess(model, log, env=env) as server:
         runs = []
         for maps in MAPS_CHOICES:
