@@ -18,10 +18,11 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bench.machine import machine_info
+from grasp.imageio import encode_depth_png, encode_rgb
 from bench.model_bench import ModelBenchConfig, run_model_bench
 from bench.models import ModelFile, cached_export, cffgn_model
 from bench.report import markdown, plot, targets, write_json
-from bench.scene import depth_png, rgb_png, synthetic_scene
+from bench.scene import synthetic_scene
 from service.settings import REPO_ROOT
 
 RESULTS = REPO_ROOT / "bench" / "results"
@@ -106,7 +107,7 @@ def run(args) -> dict:
         from bench.pipeline_bench import run_pipeline_bench
 
         rgb, depth = synthetic_scene()
-        rgb_bytes, depth_bytes = rgb_png(rgb), depth_png(depth)
+        rgb_bytes, depth_bytes = encode_rgb(rgb), encode_depth_png(depth)
         report["scene"] = {"width": rgb.shape[1], "height": rgb.shape[0], "rgb_png_bytes": len(rgb_bytes),
                            "depth_png_bytes": len(depth_bytes)}
         report["pipeline"] = run_pipeline_bench(models[0].path, rgb_bytes, depth_bytes, args.server_threads,

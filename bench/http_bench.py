@@ -12,9 +12,9 @@ from tqdm import tqdm
 
 from bench.server import ServerProcess, resident_kib
 from bench.timing import summarize
+from service.schemas import MAPS_CHOICES
 
 CONCURRENCY = (1, 4, 16)
-MAPS_CHOICES = ("none", "float16-base64")
 
 
 async def load(url: str, rgb: bytes, depth: bytes, params: dict, concurrency: int, seconds: float,

@@ -10,11 +10,8 @@ import numpy as np
 from bench.timing import summarize, time_calls
 from service.pipeline import handle_grasp
 from service.runner import GraspRunner
-from service.schemas import GraspOptions
+from service.schemas import MAPS_CHOICES, STAGES, GraspOptions
 from service.settings import Settings
-
-STAGES = ("decode", "preprocess", "inference", "postprocess", "total")
-MAPS_CHOICES = ("none", "float16-base64")
 
 
 def run_pipeline_bench(model: Path, rgb_png: bytes, depth_png: bytes, threads: int, runs: int,
@@ -39,6 +36,3 @@ def run_pipeline_bench(model: Path, rgb_png: bytes, depth_png: bytes, threads: i
         })
     return results
 
-
-def stage_medians(result: dict) -> dict[str, float]:
-    return {stage: float(np.round(result["stages"][stage]["median_ms"], 3)) for stage in STAGES}

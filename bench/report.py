@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from bench.model_bench import ORT_RUNTIME
+from service.schemas import STAGES
 
 # The targets; they are reported, not enforced.
 CFFGN_VS_GGCNN = 1 / 3      # cffgn batch-1 latency at most this fraction of ggcnn's
@@ -35,11 +36,9 @@ def model_table(results: list[dict]) -> str:
 
 
 def pipeline_table(results: list[dict]) -> str:
-    rows = [[r["maps"], r["threads"], *(f"{r['stages'][s]['median_ms']:.2f}" for s in
-                                        ("decode", "preprocess", "inference", "postprocess", "total")),
+    rows = [[r["maps"], r["threads"], *(f"{r['stages'][s]['median_ms']:.2f}" for s in STAGES),
              f"{r['wall']['p90_ms']:.2f}", f"{r['wall']['p99_ms']:.2f}"] for r in results]
-    return _table(["maps", "threads", "decode", "preprocess", "inference", "postprocess", "total (median ms)",
-                   "p90 ms", "p99 ms"], rows)
+    return _table(["maps", "threads", *STAGES[:-1], f"{STAGES[-1]} (median ms)", "p90 ms", "p99 ms"], rows)
 
 
 def http_table(http: dict) -> str:

@@ -9,15 +9,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from grasp.imageio import encode_depth_png, encode_rgb
 from service.settings import REPO_ROOT
 
 EXAMPLE_DIR = REPO_ROOT / "service" / "static" / "examples"
 EXAMPLE_RGB = "scene-rgb.png"
 EXAMPLE_DEPTH = "scene-depth.png"
-DEPTH_SCALE = 0.001  # metres per unit of the 16-bit depth PNG (what the service assumes by default)
 SCENE_SEED, SCENE_INDEX = 7, 2
 
 
@@ -29,24 +28,6 @@ def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[n
     return scene.rgb, scene.depth
 
 
-def rgb_png(rgb: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise ValueError("cannot encode the RGB image as PNG")
-    return data.tobytes()
-
-
-def depth_png(depth: np.ndarray, scale: float = DEPTH_SCALE) -> bytes:
-    """16-bit PNG of ``depth`` (metres) in units of ``scale``; holes (NaN, inf, <= 0) become 0."""
-    units = np.where(np.isfinite(depth) & (depth > 0), depth / scale, 0.0)
-    if units.max() > np.iinfo(np.uint16).max:
-        raise ValueError(f"depth up to {units.max() * scale:.1f} m does not fit 16 bits at {scale} m per unit")
-    ok, data = cv2.imencode(".png", np.round(units).astype(np.uint16))
-    if not ok:
-        raise ValueError("cannot encode the depth image as PNG")
-    return data.tobytes()
-
-
 def centre_crop(image: np.ndarray, width: int, height: int) -> np.ndarray:
     top, left = (image.shape[0] - height) // 2, (image.shape[1] - width) // 2
     return image[top:top + height, left:left + width]
@@ -56,8 +37,8 @@ def write_example(out_dir: Path = EXAMPLE_DIR, width: int = 320, height: int = 2
     rgb, depth = synthetic_scene()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / EXAMPLE_RGB, out_dir / EXAMPLE_DEPTH]
-    paths[0].write_bytes(rgb_png(centre_crop(rgb, width, height)))
-    paths[1].write_bytes(depth_png(centre_crop(depth, width, height)))
+    paths[0].write_bytes(encode_rgb(centre_crop(rgb, width, height)))
+    paths[1].write_bytes(encode_depth_png(centre_crop(depth, width, height)))
     return paths
 
 

@@ -18,16 +18,22 @@ def summarize(samples_ms) -> dict:
             "mean_ms": float(values.mean()), "min_ms": float(values.min()), "max_ms": float(values.max())}
 
 
-def time_calls(fn: Callable[[], object], runs: int, warmup: int, label: str) -> list[float]:
-    """Milliseconds of each of ``runs`` calls of ``fn`` after ``warmup`` untimed ones."""
+def time_calls(fn: Callable[[], object], runs: int, warmup: int, label: str | None = None) -> list[float]:
+    """Milliseconds of each of ``runs`` calls of ``fn`` after ``warmup`` untimed ones (a progress
+    bar named ``label`` where one is given)."""
     for _ in range(warmup):
         fn()
     samples = []
-    for _ in tqdm(range(runs), desc=label, unit="run", leave=False):
+    for _ in tqdm(range(runs), desc=label, unit="run", leave=False, disable=label is None):
         start = time.perf_counter()
         fn()
         samples.append((time.perf_counter() - start) * 1000)
     return samples
+
+
+def median_ms(fn: Callable[[], object], runs: int, warmup: int = 3) -> float:
+    """The median milliseconds of ``runs`` calls of ``fn`` after ``warmup`` untimed ones."""
+    return float(np.median(time_calls(fn, runs, warmup)))
 
 
 def time_for(fn: Callable[[], object], seconds: float, min_calls: int, label: str) -> list[float]:

@@ -19,15 +19,15 @@ import torch
 from torch import nn
 
 from grasp.constants import CHANNELS, CROP_SIZE, SIZE_MULTIPLE, WIDTH_SCALE
+from grasp.inputs import NORMALISATION
+from grasp.maps import MAP_NAMES
 from training.model import count_parameters
 
 INPUT_NAME = "rgbd"
-OUTPUT_NAMES = ("q", "cos2", "sin2", "width")
+OUTPUT_NAMES = MAP_NAMES  # the graph's outputs are the grasp maps, in their order
 OPSET = 18
 PARITY_TOLERANCE = 1e-4
 PARITY_CASES = ((1, 224, 224), (4, 224, 224), (1, 480, 640), (4, 480, 640))  # (batch, height, width)
-NORMALISATION = ("depth: holes inpainted, d - mean(d) clipped to [-1, 1] (metres); "
-                 "rgb: rgb / 255 minus its per-channel mean over the image")
 
 
 class ParityError(RuntimeError):

@@ -7,10 +7,8 @@ calibration datasets' views (the crops training uses); speed is the median onnxr
 """
 from __future__ import annotations
 
-import statistics
 import sys
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +17,7 @@ import onnx
 import onnxruntime as ort
 from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
+from bench.timing import median_ms
 from export.onnx_export import INPUT_NAME, OUTPUT_NAMES
 from grasp.constants import CROP_SIZE
 from grasp.inputs import make_input
@@ -78,14 +77,7 @@ def accuracy(session: ort.InferenceSession, items: list[LabelledInput]) -> float
 
 def latency_ms(session: ort.InferenceSession, size: int = CROP_SIZE, runs: int = LATENCY_RUNS) -> float:
     x = np.zeros((1, 4, size, size), np.float32)
-    for _ in range(3):
-        session.run(None, {INPUT_NAME: x})
-    times = []
-    for _ in range(runs):
-        start = time.perf_counter()
-        session.run(None, {INPUT_NAME: x})
-        times.append((time.perf_counter() - start) * 1000)
-    return statistics.median(times)
+    return median_ms(lambda: session.run(None, {INPUT_NAME: x}), runs)
 
 
 def quantize_model(fp32_path: Path, out: Path, calibration: list[LabelledInput]) -> Path:

@@ -1,15 +1,15 @@
 """Timings of the per-request geometry: ``python -m grasp.benchmark [--repeat N]``.
 
 Measures ``make_input`` (with 1 % depth holes), ``decode`` and ``draw_targets`` at 224 x 224,
-640 x 480 and 1024 x 1024 on seeded random data, and ``iou``; prints milliseconds per call.
+640 x 480 and 1024 x 1024 on seeded random data, and ``iou``; prints the median milliseconds per call.
 """
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
+from bench.timing import median_ms
 from grasp.inputs import make_input
 from grasp.maps import GraspMaps, decode, draw_targets
 from grasp.metric import iou
@@ -17,11 +17,7 @@ from grasp.rectangle import Grasp
 
 
 def _ms(fn, repeat: int) -> float:
-    fn()  # warm-up
-    start = time.perf_counter()
-    for _ in range(repeat):
-        fn()
-    return (time.perf_counter() - start) / repeat * 1000.0
+    return median_ms(fn, repeat, warmup=1)
 
 
 def main(argv=None) -> int:

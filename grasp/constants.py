@@ -15,6 +15,10 @@ CROP_SIZE = 224
 IOU_THRESHOLD = 0.25
 ANGLE_THRESHOLD_DEG = 30.0
 
+# Metres per unit of integer depth (16-bit PNG, uint16 arrays) unless a request says otherwise:
+# millimetres, as RealSense-style cameras and the Cornell-format files store it.
+DEFAULT_DEPTH_SCALE = 0.001
+
 # Decoding defaults (SPEC "Output maps", at 224 x 224).
 DECODE_MIN_DISTANCE = 20
 DECODE_THRESHOLD = 0.2

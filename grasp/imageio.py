@@ -14,6 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from grasp.constants import DEFAULT_DEPTH_SCALE
+
 _TIFF_LZW = 5  # libtiff's COMPRESSION_LZW
 
 
@@ -95,3 +97,27 @@ def write_rgb(path, rgb) -> None:
     p.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(p), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
         raise ValueError(f"could not write {p}")
+
+
+def encode_image(image, extension: str = ".png", params: tuple[int, ...] = ()) -> bytes:
+    """The bytes of ``image`` as OpenCV writes it (colour in BGR order) in the format of ``extension``."""
+    ok, data = cv2.imencode(extension, np.asarray(image), list(params))
+    if not ok:
+        raise ValueError(f"OpenCV cannot encode a {np.asarray(image).dtype} {np.asarray(image).shape} image as {extension}")
+    return data.tobytes()
+
+
+def encode_rgb(rgb, extension: str = ".png", params: tuple[int, ...] = ()) -> bytes:
+    """uint8 ``H x W x 3`` RGB as the bytes of a PNG (or JPEG, ... by ``extension``)."""
+    return encode_image(cv2.cvtColor(np.asarray(rgb), cv2.COLOR_RGB2BGR), extension, params)
+
+
+def encode_depth_png(depth, depth_scale: float = DEFAULT_DEPTH_SCALE) -> bytes:
+    """float metres as a 16-bit PNG in units of ``depth_scale`` metres; holes (NaN, inf, <= 0) become 0."""
+    d = np.asarray(depth, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        units = np.where(np.isfinite(d) & (d > 0), d / depth_scale, 0.0)
+    if units.max(initial=0.0) > np.iinfo(np.uint16).max:
+        raise ValueError(f"depth up to {units.max() * depth_scale:.1f} m does not fit 16 bits at "
+                         f"{depth_scale} m per unit")
+    return encode_image(np.round(units).astype(np.uint16))

@@ -33,7 +33,7 @@ from service.limits import BodyLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.overlay import draw_grasps
 from service.pipeline import handle_grasp
-from service.runner import GraspRunner
+from service.runner import GraspRunner, PredictionError
 from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,
                              Readiness)
 from service.settings import REPO_ROOT, Settings
@@ -254,6 +254,10 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def service_error(request: Request, error: ServiceError):
         headers = {"WWW-Authenticate": API_KEY_HEADER} if error.status == 401 else None
         return error_response(error.status, error.code, error.detail, headers)
+
+    @app.exception_handler(PredictionError)
+    async def prediction_error(request: Request, error: PredictionError):
+        return error_response(422, error.code, error.detail)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, error: RequestValidationError):

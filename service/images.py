@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from grasp.constants import DEFAULT_DEPTH_SCALE
 from service.errors import bad_request, too_large, unprocessable, unsupported
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -180,7 +181,7 @@ def _scaled(values: np.ndarray, depth_scale: float) -> np.ndarray:
     return values.astype(np.float32) * np.float32(depth_scale)
 
 
-def decode_depth(data: bytes, max_pixels: int, depth_scale: float = 0.001, part: str = "depth") -> np.ndarray:
+def decode_depth(data: bytes, max_pixels: int, depth_scale: float = DEFAULT_DEPTH_SCALE, part: str = "depth") -> np.ndarray:
     """An uploaded depth image as float32 H x W metres (holes kept as 0 / NaN for the inpainting)."""
     header = read_header(data, part)
     _check_size(header, part, max_pixels)

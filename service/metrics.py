@@ -7,8 +7,9 @@ import time
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
+from service.schemas import STAGES
+
 LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
-STAGES = ("decode", "preprocess", "inference", "postprocess", "total")
 UNMATCHED_ROUTE = "unmatched"  # keeps the label set small whatever paths clients try
 
 

@@ -30,15 +30,27 @@ import onnxruntime as ort
 
 from grasp.constants import CROP_SIZE, DECODE_MIN_DISTANCE, DECODE_THRESHOLD, SIZE_MULTIPLE, WIDTH_SCALE
 from grasp.inputs import hole_mask, make_input
-from grasp.maps import GraspMaps, SmoothedMaps, decode, smooth
+from grasp.maps import MAP_NAMES, GraspMaps, SmoothedMaps, decode, smooth
 from grasp.rectangle import Grasp
-from service.errors import unprocessable
 
-OUTPUT_NAMES = ("q", "cos2", "sin2", "width")
 EDGE_MARGIN = 8  # network pixels at CROP_SIZE where no grasp centre may lie (see the module docstring)
 # Training crops are 224 x 224 at native resolution of Cornell-like images (fx ~ 580 px, objects at
 # ~1.0-1.2 m): about 500 pixels per metre at the objects.
 TRAINING_PIXELS_PER_METRE = 500.0
+
+
+class PredictionError(ValueError):
+    """A request the model cannot run as asked (the ROI, the size, the depth): the client's to fix.
+    ``code`` is stable and machine-readable; the app answers it as a 422."""
+
+    def __init__(self, code: str, detail: str):
+        super().__init__(detail)
+        self.code = code
+        self.detail = detail
+
+
+def no_valid_depth(roi: "Roi") -> PredictionError:
+    return PredictionError("no_valid_depth", f"depth has no valid pixel (> 0 and finite) inside roi {roi.as_list()}")
 
 
 @dataclass(frozen=True)
@@ -58,9 +70,9 @@ class Roi:
 
     def check_inside(self, width: int, height: int) -> None:
         if self.w <= 0 or self.h <= 0:
-            raise unprocessable("invalid_roi", f"roi {self.as_list()} must have a positive width and height")
+            raise PredictionError("invalid_roi", f"roi {self.as_list()} must have a positive width and height")
         if self.x < 0 or self.y < 0 or self.x + self.w > width or self.y + self.h > height:
-            raise unprocessable(
+            raise PredictionError(
                 "invalid_roi",
                 f"roi {self.as_list()} (x, y, w, h) does not lie inside the {width} x {height} image",
             )
@@ -112,7 +124,7 @@ def auto_size(roi: Roi, depth: np.ndarray, fx: float, largest: int) -> int:
     crop = depth[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
     valid = crop[~hole_mask(crop)]
     if valid.size == 0:
-        raise unprocessable("no_valid_depth", f"depth has no valid pixel (> 0 and finite) inside roi {roi.as_list()}")
+        raise no_valid_depth(roi)
     metres_per_pixel = float(np.median(valid)) / fx
     wanted = max(roi.w, roi.h) * metres_per_pixel * TRAINING_PIXELS_PER_METRE
     # Clamped before rounding: an absurd fx makes ``wanted`` 0 or infinite.
@@ -171,7 +183,7 @@ class GraspRunner:
         dims = self.session.get_inputs()[0].shape
         self.fixed_size = tuple(dims[2:4]) if len(dims) == 4 and all(isinstance(d, int) for d in dims[2:4]) else None
         names = [o.name for o in self.session.get_outputs()]
-        self.output_names = list(OUTPUT_NAMES) if set(OUTPUT_NAMES) <= set(names) else names[:4]
+        self.output_names = list(MAP_NAMES) if set(MAP_NAMES) <= set(names) else names[:4]
         if len(self.output_names) != 4:
             raise ValueError(f"{path}: expected 4 outputs (q, cos2, sin2, width), the model has {names}")
         meta = self.session.get_modelmeta()
@@ -208,7 +220,7 @@ class GraspRunner:
         rgb_crop = rgb[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
         depth_crop = depth[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
         if hole_mask(depth_crop).all():
-            raise unprocessable("no_valid_depth", f"depth has no valid pixel (> 0 and finite) inside roi {roi.as_list()}")
+            raise no_valid_depth(roi)
         shape = network_shape(roi, size)
         scale = (shape[1] / roi.w, shape[0] / roi.h)
         shrinking = shape[0] < roi.h
@@ -217,7 +229,7 @@ class GraspRunner:
             _resized(depth_crop, shape, cv2.INTER_NEAREST),  # nearest: holes stay holes for the inpainting
         )
         if self.fixed_size and (padded(shape[0]), padded(shape[1])) != self.fixed_size:
-            raise unprocessable(
+            raise PredictionError(
                 "unsupported_size",
                 f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs; the roi at size {size} "
                 f"gives {padded(shape[0])} x {padded(shape[1])} (choose roi and size to match)",

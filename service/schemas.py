@@ -2,16 +2,19 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from grasp.camera import check_rigid_transform
 from grasp.checks import Gripper
+from grasp.constants import DEFAULT_DEPTH_SCALE
 from service.settings import gripper_field
 
-MAPS_ENCODING = "float16-base64"
+MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, or this encoding
+MAPS_CHOICES = get_args(MapsChoice)
+MAPS_ENCODING = MAPS_CHOICES[1]
 ROI_PATTERN = r"^\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*$"
 MAX_SIZE = 2048
 
@@ -68,9 +71,9 @@ class GraspOptions(BaseModel):
                     "intrinsics): the size at which the ROI's median depth has the ~500 pixels per metre the "
                     "network was trained at, a multiple of 32 within the limits.")
     top_k: int = Field(1, ge=1, le=50, description="How many grasps to return at most, best first.")
-    maps: Literal["none", "float16-base64"] = Field(
+    maps: MapsChoice = Field(
         MAPS_ENCODING, description="'none' to leave the maps out of the response.")
-    depth_scale: float = Field(0.001, gt=0, le=1000,
+    depth_scale: float = Field(DEFAULT_DEPTH_SCALE, gt=0, le=1000,
                                description="Metres per unit of integer depth (16-bit PNG, uint16 .npy/TIFF).")
     fx: float | None = Field(None, gt=0, description="Focal length in pixels (x), of the image as sent.")
     fy: float | None = Field(None, gt=0, description="Focal length in pixels (y).")
@@ -205,11 +208,16 @@ class MapsResult(BaseModel):
 
 
 class Timing(BaseModel):
+    """Milliseconds of each stage of one request (the stages the metrics and the bench report)."""
+
     decode: float
     preprocess: float
     inference: float
     postprocess: float
     total: float
+
+
+STAGES = tuple(Timing.model_fields)
 
 
 class ModelSummary(BaseModel):

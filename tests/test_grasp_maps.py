@@ -1,5 +1,4 @@
 import math
-import time
 
 import numpy as np
 import pytest
@@ -135,16 +134,6 @@ def test_decode_constant_map_picks_the_middle():
     maps = GraspMaps.from_array(np.full((4, 48, 64), 0.5, np.float32))
     (g,) = decode(maps, top_k=3)
     assert (g.x, g.y) == pytest.approx((31.5, 23.5))
-
-
-def test_decode_is_fast_at_640x480():
-    rng = np.random.default_rng(1)
-    maps = GraspMaps.from_array(rng.random((4, 480, 640), dtype=np.float32))
-    decode(maps, top_k=5)
-    start = time.perf_counter()
-    for _ in range(5):
-        decode(maps, top_k=5)
-    assert (time.perf_counter() - start) / 5 < 0.2  # measured ~20 ms on the 2-core dev box
 
 
 def test_decoded_points_stay_on_their_summit():

@@ -5,11 +5,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from bench.models import ModelFile, cffgn_model
-from bench.scene import depth_png, rgb_png
+from grasp.imageio import encode_depth_png, encode_image, encode_rgb
 
 MODEL_ENV = "CFFGN_RELIABILITY_MODEL"  # run these tests against another ONNX model (int8, a checkpoint's export)
 
@@ -30,14 +29,12 @@ def small_scene(width: int = 320, height: int = 240) -> tuple[bytes, bytes]:
     box = (slice(height // 2 - 20, height // 2 + 20), slice(width // 2 - 12, width // 2 + 12))
     rgb[box] = (90, 90, 100)
     depth[box] = 0.75
-    return rgb_png(rgb), depth_png(depth)
+    return encode_rgb(rgb), encode_depth_png(depth)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
     """Any array cv2 can write as PNG (grey, BGR(A), 8 or 16 bit), written as it is."""
-    ok, data = cv2.imencode(".png", image)
-    assert ok
-    return data.tobytes()
+    return encode_image(image)
 
 
 def artifacts_dir() -> Path:

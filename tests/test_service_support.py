@@ -18,6 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from grasp.constants import DEFAULT_DEPTH_SCALE
+from grasp.imageio import encode_depth_png, encode_rgb
+
 TEST_MODEL_ENV = "CFFGN_TEST_MODEL"
 MODEL_ANGLE = math.radians(30.0)  # the angle the controlled model predicts everywhere
 MODEL_WIDTH = 0.2                 # its width map: opening = 0.2 * 150 = 30 network pixels
@@ -82,16 +85,15 @@ def disc_scene(width=640, height=480, centre=(400, 260), radius=14, table=0.8, t
     return rgb, depth
 
 
-def png(rgb: np.ndarray) -> bytes:
-    return cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
+png = encode_rgb
 
 
 def jpeg(rgb: np.ndarray) -> bytes:
-    return cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+    return encode_rgb(rgb, ".jpg", (cv2.IMWRITE_JPEG_QUALITY, 95))
 
 
-def depth_png(depth_m: np.ndarray, scale: float = 0.001) -> bytes:
-    return cv2.imencode(".png", np.round(depth_m / scale).astype(np.uint16))[1].tobytes()
+def depth_png(depth_m: np.ndarray, scale: float = DEFAULT_DEPTH_SCALE) -> bytes:
+    return encode_depth_png(depth_m, scale)
 
 
 def depth_tiff(depth_m: np.ndarray) -> bytes:

@@ -30,13 +30,13 @@ import json
 import math
 import statistics
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from bench.timing import median_ms
 from grasp.constants import IOU_THRESHOLD
 from grasp.inputs import make_input
 from grasp.maps import smooth
@@ -62,14 +62,7 @@ def cpu_latency_ms(model: torch.nn.Module, size: int = 224, runs: int = 30) -> f
     """Median batch-1 forward time in PyTorch eager on this CPU (the benchmark measures onnxruntime)."""
     model = model.eval().cpu()
     x = torch.zeros(1, 4, size, size)
-    for _ in range(3):
-        model(x)
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        model(x)
-        times.append((time.perf_counter() - t) * 1000)
-    return statistics.median(times)
+    return median_ms(lambda: model(x), runs)
 
 
 def _fold_checkpoints(weights: Path) -> list[Path]:

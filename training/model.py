@@ -11,9 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import statistics
 import sys
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -21,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from bench.timing import median_ms
 from grasp.constants import CHANNELS, CROP_SIZE
 from training.layers import (
     BiFPN,
@@ -245,14 +244,8 @@ def forward_latency_ms(model: nn.Module, height: int, width: int, runs: int = 20
     try:
         model.eval()
         x = torch.zeros(1, len(CHANNELS), height, width)
-        times = []
         with torch.no_grad():
-            for i in range(runs + 3):
-                start = time.perf_counter()
-                model(x)
-                if i >= 3:
-                    times.append((time.perf_counter() - start) * 1e3)
-        return statistics.median(times)
+            return median_ms(lambda: model(x), runs)
     finally:
         torch.set_num_threads(previous)
 
