@@ -10,12 +10,12 @@ import base64
 import binascii
 import json
 import secrets
+import time
 from contextlib import asynccontextmanager
 from functools import partial
 from typing import Annotated
 
 import anyio
-import cv2
 from fastapi import APIRouter, Depends, FastAPI, Query, Request, Security
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
@@ -26,13 +26,13 @@ from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
+from grasp.imageio import encode_rgb
 from grasp.rectangle import Grasp
 from service.errors import ServiceError, bad_request, unprocessable, unsupported
-from service.images import decode_rgb
 from service.limits import BodyLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.overlay import draw_grasps
-from service.pipeline import handle_grasp
+from service.pipeline import decode_images, grasp_response, handle_grasp
 from service.runner import GraspRunner, PredictionError
 from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,
                              Readiness)
@@ -60,9 +60,11 @@ GRASP_REQUEST_BODY = {
                 "type": "object",
                 "required": list(IMAGE_PARTS),
                 "properties": {
-                    "rgb": {"type": "string", "format": "binary", "description": "PNG or JPEG, 8-bit, 3 channels."},
+                    "rgb": {"type": "string", "format": "binary",
+                            "description": "PNG or JPEG, 8-bit, 3 channels; or the raw pixels with rgb_encoding."},
                     "depth": {"type": "string", "format": "binary",
-                              "description": "16-bit PNG, float32 TIFF (metres) or .npy (float32 metres / uint16)."},
+                              "description": "16-bit PNG, float32 TIFF (metres) or .npy (float32 metres / uint16); "
+                                             "or the raw pixels with depth_encoding."},
                 },
             },
         },
@@ -167,16 +169,14 @@ async def _grasp_inputs(request: Request, options: GraspOptions) -> tuple[bytes,
         raise bad_request("client_disconnected", "the request body ended early") from None
 
 
-def _overlay_png(runner: GraspRunner, rgb: bytes, depth: bytes, options: GraspOptions, settings: Settings) -> bytes:
+def _overlay_png(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, options: GraspOptions,
+                 settings: Settings) -> bytes:
     """The colour image with the grasps of one /grasp request drawn on it, as PNG bytes."""
-    result = handle_grasp(runner, rgb, depth, options.model_copy(update={"maps": "none"}), settings.max_pixels,
-                          settings.gripper)
+    start = time.perf_counter()
+    rgb, depth = decode_images(rgb_bytes, depth_bytes, options, settings.max_pixels)
+    result = grasp_response(runner, rgb, depth, options.model_copy(update={"maps": "none"}), settings.gripper, start)
     grasps = [Grasp(g.x, g.y, g.angle, g.length, g.width, g.quality) for g in result.grasps]
-    drawn = draw_grasps(decode_rgb(rgb, settings.max_pixels), grasps)
-    ok, data = cv2.imencode(".png", cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError("cv2 could not encode the overlay")
-    return data.tobytes()
+    return encode_rgb(draw_grasps(rgb, grasps))
 
 
 # ----------------------------------------------------------------- routes

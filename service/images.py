@@ -3,7 +3,9 @@
 The declared size is read from each file's header and checked against the pixel limit BEFORE
 anything is decoded, so a small file that claims huge dimensions costs nothing. Accepted:
 RGB = PNG or JPEG, 8-bit, 3 channels; depth = 16-bit PNG (x depth_scale), float32 TIFF in metres
-(uint16 TIFF x depth_scale), or .npy (float32 metres, or uint16 x depth_scale).
+(uint16 TIFF x depth_scale), or .npy (float32 metres, or uint16 x depth_scale). Raw frames (the
+bare pixels of a declared width and height: rgb8 / bgr8, 16UC1 x depth_scale / 32FC1 metres) are
+checked against the pixel limit and their byte count before they are looked at.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ PNG_COLOUR_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # colour type -> channels 
 class Header:
     """What a file declares about itself, read without decoding it."""
 
-    format: str  # "png", "jpeg", "tiff" or "npy"
+    format: str  # "png", "jpeg", "tiff", "npy" or "raw" (bare pixels)
     width: int
     height: int
     channels: int | None = None
@@ -218,3 +220,40 @@ def decode_depth(data: bytes, max_pixels: int, depth_scale: float = DEFAULT_DEPT
     if array.dtype.kind == "f":
         return np.ascontiguousarray(array, dtype=np.float32)
     return _scaled(array, depth_scale)
+
+
+# Raw frames: the bare pixel bytes, row-major and little-endian, as in a ROS sensor_msgs/Image.
+# Encoding -> (channels, dtype); the names are ROS's.
+RAW_RGB_ENCODINGS = {"rgb8": (3, np.dtype(np.uint8)), "bgr8": (3, np.dtype(np.uint8))}
+RAW_DEPTH_ENCODINGS = {"16UC1": (1, np.dtype("<u2")), "32FC1": (1, np.dtype("<f4"))}
+
+
+def _raw_pixels(data: bytes, layout: tuple[int, np.dtype], encoding: str, width: int, height: int,
+                max_pixels: int, part: str) -> np.ndarray:
+    """A read-only view of ``data`` as ``height x width (x channels)``; the sizes are checked first,
+    so a wrong or huge declaration costs nothing."""
+    _check_size(Header("raw", width, height), part, max_pixels)
+    channels, dtype = layout
+    expected = width * height * channels * dtype.itemsize
+    if len(data) != expected:
+        raise bad_request(
+            "raw_size_mismatch",
+            f"{part}: {encoding} at {width} x {height} is {expected} bytes (width x height x {channels} channel(s) "
+            f"x {dtype.itemsize} byte(s)), the part has {len(data)}",
+        )
+    shape = (height, width, channels) if channels > 1 else (height, width)
+    return np.frombuffer(data, dtype).reshape(shape)
+
+
+def decode_raw_rgb(data: bytes, encoding: str, width: int, height: int, max_pixels: int,
+                   part: str = "rgb") -> np.ndarray:
+    """Raw ``rgb8`` / ``bgr8`` bytes as uint8 H x W x 3 in RGB order (a view of the bytes, not a copy)."""
+    pixels = _raw_pixels(data, RAW_RGB_ENCODINGS[encoding], encoding, width, height, max_pixels, part)
+    return pixels if encoding == "rgb8" else pixels[:, :, ::-1]
+
+
+def decode_raw_depth(data: bytes, encoding: str, width: int, height: int, max_pixels: int,
+                     depth_scale: float = DEFAULT_DEPTH_SCALE, part: str = "depth") -> np.ndarray:
+    """Raw ``32FC1`` (metres; a view of the bytes) or ``16UC1`` (units of ``depth_scale``) depth as float32 metres."""
+    pixels = _raw_pixels(data, RAW_DEPTH_ENCODINGS[encoding], encoding, width, height, max_pixels, part)
+    return pixels if encoding == "32FC1" else _scaled(pixels, depth_scale)

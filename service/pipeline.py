@@ -19,7 +19,7 @@ from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
 from grasp.checks import CheckedGrasp, GraspChecks, Gripper, rank_grasps
 from grasp.rectangle import Grasp
 from service.errors import unprocessable
-from service.images import decode_depth, decode_rgb
+from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decode_rgb
 from service.runner import GraspRunner, Prediction, Roi, auto_size
 from service.schemas import (MAX_SIZE, BasePose, CameraPose, GraspCheckResults, GraspOptions, GraspResponse,
                              GraspResult, MapsResult, ModelSummary, Timing)
@@ -115,20 +115,39 @@ def _result(grasp: Grasp, checks: GraspChecks | None, depth: np.ndarray, options
     )
 
 
-def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, options: GraspOptions,
-                 max_pixels: int, gripper: Gripper | None = None) -> GraspResponse:
-    """``gripper``: the service's default gripper (the requests' overrides apply on top)."""
-    start = time.perf_counter()
-    rgb = decode_rgb(rgb_bytes, max_pixels)
-    depth = decode_depth(depth_bytes, max_pixels, options.depth_scale)
+def decode_images(rgb_bytes: bytes, depth_bytes: bytes, options: GraspOptions,
+                  max_pixels: int) -> tuple[np.ndarray, np.ndarray]:
+    """The request's colour (uint8 RGB) and depth (float32 metres), from files or raw frames."""
+    if options.rgb_encoding is None:
+        rgb = decode_rgb(rgb_bytes, max_pixels)
+    else:
+        rgb = decode_raw_rgb(rgb_bytes, options.rgb_encoding, options.width, options.height, max_pixels)
+    if options.depth_encoding is None:
+        depth = decode_depth(depth_bytes, max_pixels, options.depth_scale)
+    else:
+        depth = decode_raw_depth(depth_bytes, options.depth_encoding, options.width, options.height, max_pixels,
+                                 options.depth_scale)
     if rgb.shape[:2] != depth.shape:
         raise unprocessable(
             "size_mismatch",
             f"rgb is {rgb.shape[1]} x {rgb.shape[0]} but depth is {depth.shape[1]} x {depth.shape[0]} "
             "(width x height): they must be the same size",
         )
-    decode_ms = (time.perf_counter() - start) * 1000
+    return rgb, depth
 
+
+def handle_grasp(runner: GraspRunner, rgb_bytes: bytes, depth_bytes: bytes, options: GraspOptions,
+                 max_pixels: int, gripper: Gripper | None = None) -> GraspResponse:
+    """``gripper``: the service's default gripper (the requests' overrides apply on top)."""
+    start = time.perf_counter()
+    rgb, depth = decode_images(rgb_bytes, depth_bytes, options, max_pixels)
+    return grasp_response(runner, rgb, depth, options, gripper, start)
+
+
+def grasp_response(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options: GraspOptions,
+                   gripper: Gripper | None, start: float) -> GraspResponse:
+    """The answer for decoded images; ``start``: the request's ``time.perf_counter()`` before decoding."""
+    decode_ms = (time.perf_counter() - start) * 1000
     checked = predict_checked(runner, rgb, depth, options, gripper or Gripper())
     prediction = checked.prediction
     post_start = time.perf_counter()

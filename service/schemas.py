@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from grasp.camera import check_rigid_transform
 from grasp.checks import Gripper
 from grasp.constants import DEFAULT_DEPTH_SCALE
+from service.images import RAW_DEPTH_ENCODINGS, RAW_RGB_ENCODINGS
 from service.settings import gripper_field
 
 MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, or this encoding
@@ -84,6 +85,14 @@ class GraspOptions(BaseModel):
         description="16 comma-separated numbers, the row-major 4 x 4 camera-to-robot-base transform "
                     "(needs the intrinsics).",
     )
+    rgb_encoding: Literal[tuple(RAW_RGB_ENCODINGS)] | None = Field(
+        None, description="Send the colour part as raw pixels, row-major, as in a ROS sensor_msgs/Image: rgb8 or "
+                          "bgr8 (3 bytes a pixel); needs width and height. Unset: a PNG or JPEG file.")
+    depth_encoding: Literal[tuple(RAW_DEPTH_ENCODINGS)] | None = Field(
+        None, description="Send the depth part as raw pixels, row-major, little-endian: 16UC1 (uint16 times "
+                          "depth_scale) or 32FC1 (float32 metres); needs width and height. Unset: a depth file.")
+    width: int | None = Field(None, ge=1, le=1_000_000, description="Columns of the raw frame(s).")
+    height: int | None = Field(None, ge=1, le=1_000_000, description="Rows of the raw frame(s).")
     checks: bool = Field(
         True, description="Check candidate grasps against the depth and the gripper and return those that pass "
                           "first (see GraspResult.checks); false: the network's ranking alone.")
@@ -118,6 +127,11 @@ class GraspOptions(BaseModel):
             raise ValueError("camera_to_base needs the camera intrinsics fx, fy, cx, cy")
         if self.size == "auto" and not given:
             raise ValueError("size=auto needs the camera intrinsics fx, fy, cx, cy (it scales by metres)")
+        raw = self.rgb_encoding is not None or self.depth_encoding is not None
+        if raw and (self.width is None or self.height is None):
+            raise ValueError("raw frames (rgb_encoding or depth_encoding) need both width and height")
+        if not raw and (self.width is not None or self.height is not None):
+            raise ValueError("width and height describe raw frames: set rgb_encoding and/or depth_encoding too")
         return self
 
     @property
@@ -141,8 +155,10 @@ class GraspOptions(BaseModel):
 class GraspJSONRequest(GraspOptions):
     """POST /grasp with a JSON body: both images base64-encoded, the parameters as fields."""
 
-    rgb: str = Field(description="Base64 of the PNG or JPEG colour image (8-bit, 3 channels).")
-    depth: str = Field(description="Base64 of the depth: 16-bit PNG, float32 TIFF (metres) or .npy.")
+    rgb: str = Field(description="Base64 of the PNG or JPEG colour image (8-bit, 3 channels), or of the raw "
+                                 "pixels with rgb_encoding.")
+    depth: str = Field(description="Base64 of the depth: 16-bit PNG, float32 TIFF (metres) or .npy, or of the raw "
+                                   "pixels with depth_encoding.")
     roi: str | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=4, max_length=4)] | None = Field(
         None, examples=[[208, 128, 224, 224]], description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent.")
     camera_to_base: str | Annotated[list[float], Field(min_length=16, max_length=16)] | None = Field(

@@ -490,3 +490,78 @@ def test_garbage_behind_every_magic_number_is_a_4xx(client, scene):
             assert response.status_code in (200, 400, 413, 415, 422), response.text
             if response.status_code != 200:  # a corrupted pixel can still decode; anything else is refused
                 assert set(response.json()) == {"error", "detail"}
+
+
+# ----------------------------------------------------------------- raw frames (ROS sensor_msgs/Image-style)
+def _raw_parts(rgb, depth):
+    """The scene as bare pixels in every raw encoding, with the parameters that describe them."""
+    height, width = depth.shape
+    size = {"width": width, "height": height}
+    millimetres = np.round(depth / 0.001).astype("<u2")
+    return {
+        "rgb8+16UC1": (rgb.tobytes(), millimetres.tobytes(), {"rgb_encoding": "rgb8", "depth_encoding": "16UC1"}),
+        "bgr8+32FC1": (rgb[:, :, ::-1].tobytes(), (millimetres * 0.001).astype("<f4").tobytes(),
+                       {"rgb_encoding": "bgr8", "depth_encoding": "32FC1"}),
+        "rgb8+png16": (rgb.tobytes(), depth_png(depth), {"rgb_encoding": "rgb8"}),
+    }, size
+
+
+@pytest.mark.parametrize("case", ["rgb8+16UC1", "bgr8+32FC1", "rgb8+png16"])
+def test_raw_frames_give_the_grasps_of_the_same_image_as_files(client, scene, case):
+    parts, size = _raw_parts(*scene)
+    rgb_bytes, depth_bytes, params = parts[case]
+    expected = post_files(client, png(scene[0]), depth_png(scene[1]), roi=ROI, size=SIZE, top_k=3).json()
+    raw = post_files(client, rgb_bytes, depth_bytes, roi=ROI, size=SIZE, top_k=3, **params, **size)
+    assert raw.status_code == 200, raw.text
+    got = raw.json()
+    assert len(got["grasps"]) == len(expected["grasps"]) >= 1
+    for a, b in zip(got["grasps"], expected["grasps"]):
+        assert [a[k] for k in ("x", "y", "angle", "quality")] == pytest.approx([b[k] for k in ("x", "y", "angle", "quality")],
+                                                                             abs=1e-5)
+    assert decode_map(got["maps"], "q") == pytest.approx(decode_map(expected["maps"], "q"), abs=1e-3)
+
+    body = {"rgb": base64.b64encode(rgb_bytes).decode(), "depth": base64.b64encode(depth_bytes).decode(),
+            "roi": ROI, "size": SIZE, "top_k": 3, "maps": "none", **params, **size}
+    as_json = client.post("/grasp", json=body)
+    assert as_json.status_code == 200, as_json.text
+    assert [g["x"] for g in as_json.json()["grasps"]] == pytest.approx([g["x"] for g in got["grasps"]], abs=1e-6)
+
+
+def test_raw_frames_are_views_of_the_uploaded_bytes():
+    from service.images import decode_raw_depth, decode_raw_rgb
+
+    bgr = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    data = bgr.tobytes()
+    rgb = decode_raw_rgb(data, "bgr8", 3, 2, max_pixels=6)
+    assert rgb.tolist() == bgr[:, :, ::-1].tolist()
+    assert np.shares_memory(rgb, np.frombuffer(data, np.uint8))  # no copy of the frame
+    metres = np.array([[0.5, 0.0], [np.nan, 1.25]], "<f4")
+    depth = decode_raw_depth(metres.tobytes(), "32FC1", 2, 2, max_pixels=4)
+    assert depth.dtype == np.float32 and np.array_equal(depth, metres, equal_nan=True)
+    scaled = decode_raw_depth(np.array([[1000, 0]], "<u2").tobytes(), "16UC1", 2, 1, max_pixels=4, depth_scale=0.0005)
+    assert scaled.tolist() == [[0.5, 0.0]]
+
+
+def test_raw_frames_that_do_not_add_up_are_4xx(client, scene):
+    parts, size = _raw_parts(*scene)
+    rgb_bytes, depth_bytes, params = parts["rgb8+16UC1"]
+    response = post_files(client, rgb_bytes[:-3], depth_bytes, **params, **size)
+    assert_error(response, 400, "raw_size_mismatch")
+    assert "rgb8 at 640 x 480 is 921600 bytes" in response.json()["detail"] and "921597" in response.json()["detail"]
+    assert_error(post_files(client, rgb_bytes, depth_bytes + b"\0\0", **params, **size), 400, "raw_size_mismatch")
+    # Width and height swapped: the byte count matches, the shape does not match the other part.
+    swapped = {"width": size["height"], "height": size["width"]}
+    assert_error(post_files(client, rgb_bytes, depth_png(scene[1]), rgb_encoding="rgb8", **swapped), 422,
+                 "size_mismatch")
+    missing = post_files(client, rgb_bytes, depth_bytes, **params, width=640)
+    assert_error(missing, 422, "invalid_parameter")
+    assert "need both width and height" in missing.json()["detail"]
+    assert_error(post_files(client, png(scene[0]), depth_png(scene[1]), **size), 422, "invalid_parameter")
+    assert_error(post_files(client, rgb_bytes, depth_bytes, rgb_encoding="mono8", depth_encoding="16UC1", **size),
+                 422, "invalid_parameter")
+    # Over the pixel limit (1024 x 1024 here): refused on the declaration, whatever the bytes.
+    huge = post_files(client, b"\0" * 12, b"\0" * 8, **params, width=2000, height=2000)
+    assert_error(huge, 413, "too_many_pixels")
+    body = {"rgb": base64.b64encode(rgb_bytes).decode(), "depth": base64.b64encode(depth_bytes[:-2]).decode(),
+            **params, **size}
+    assert_error(client.post("/grasp", json=body), 400, "raw_size_mismatch")
