@@ -37,6 +37,7 @@ from service.runner import GraspRunner, PredictionError
 from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,
                              Readiness)
 from service.settings import REPO_ROOT, Settings
+from service.v2 import ProtocolError, model_router, protocol_error_response, server_router
 
 API_KEY_HEADER = "X-API-Key"
 STATIC_DIR = REPO_ROOT / "service" / "static"  # the page at GET / (plain HTML + JS, no build step)
@@ -255,6 +256,10 @@ def _install_error_handlers(app: FastAPI) -> None:
         headers = {"WWW-Authenticate": API_KEY_HEADER} if error.status == 401 else None
         return error_response(error.status, error.code, error.detail, headers)
 
+    @app.exception_handler(ProtocolError)
+    async def protocol_error(request: Request, error: ProtocolError):
+        return protocol_error_response(error)
+
     @app.exception_handler(PredictionError)
     async def prediction_error(request: Request, error: PredictionError):
         return error_response(422, error.code, error.detail)
@@ -315,6 +320,8 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     app.state.runner = runner
     app.state.metrics = Metrics()
     app.include_router(router)
+    app.include_router(server_router)
+    app.include_router(model_router, dependencies=[Depends(require_api_key)])
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     _install_error_handlers(app)
     _document_optional_api_key(app)

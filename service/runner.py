@@ -207,10 +207,15 @@ class GraspRunner:
         self.infer(np.zeros((4, height, width), np.float32))
         self.warm = True
 
+    def run_batch(self, batch: np.ndarray) -> dict[str, np.ndarray]:
+        """The raw outputs (``N x 1 x H x W`` each, by their names in ``MAP_NAMES``) for an ``N x 4 x H x W`` batch."""
+        outputs = self.session.run(self.output_names, {self.input_name: batch})
+        return dict(zip(MAP_NAMES, outputs))
+
     def infer(self, tensor: np.ndarray) -> GraspMaps:
         """Maps for one ``4 x H x W`` input (H, W multiples of 32)."""
-        outputs = self.session.run(self.output_names, {self.input_name: tensor[None]})
-        return GraspMaps(*(np.asarray(o, np.float32).reshape(tensor.shape[1:]) for o in outputs))
+        outputs = self.run_batch(tensor[None])
+        return GraspMaps(*(np.asarray(outputs[name], np.float32).reshape(tensor.shape[1:]) for name in MAP_NAMES))
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray, roi: Roi, size: int, top_k: int = 1,
                 with_maps: bool = True) -> Prediction:

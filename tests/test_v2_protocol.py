@@ -1,0 +1,115 @@
+"""The Open Inference Protocol (KServe v2) routes, through Triton's own HTTP client against the real
+server process: health, metadata, inference with binary and with JSON tensors, equal to
+onnxruntime on the same ONNX file; and the protocol's errors."""
+from __future__ import annotations
+
+import json
+
+import httpx
+import numpy as np
+import onnxruntime as ort
+import pytest
+import tritonclient.http as triton
+from tritonclient.utils import InferenceServerException
+
+from bench.server import ServerProcess
+from export.onnx_export import parity_inputs
+from service.settings import DEFAULT_MODEL
+from service.v2 import HEADER_LENGTH
+
+OUTPUTS = ("q", "cos2", "sin2", "width")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    log = tmp_path_factory.mktemp("v2-server") / "server.log"
+    with ServerProcess(DEFAULT_MODEL, log, env={"CFFGN_THREADS": "1", "CFFGN_WORKERS": "2"}) as process:
+        yield process
+
+
+@pytest.fixture(scope="module")
+def client(server):
+    connection = triton.InferenceServerClient(server.url.removeprefix("http://"))
+    yield connection
+    connection.close()
+
+
+def _onnxruntime(batch: np.ndarray) -> dict[str, np.ndarray]:
+    session = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
+    return dict(zip(OUTPUTS, session.run(list(OUTPUTS), {"rgbd": batch})))
+
+
+def test_health_and_metadata_through_the_triton_client(client):
+    assert client.is_server_live()
+    assert client.is_server_ready()
+    assert client.is_model_ready("cffgn")
+    assert "binary_tensor_data" in client.get_server_metadata()["extensions"]
+    metadata = client.get_model_metadata("cffgn")
+    assert metadata["platform"] == "onnxruntime_onnx"
+    assert metadata["inputs"] == [{"name": "rgbd", "datatype": "FP32", "shape": [-1, 4, -1, -1]}]
+    assert [(o["name"], o["datatype"], o["shape"]) for o in metadata["outputs"]] == [
+        (name, "FP32", [-1, 1, -1, -1]) for name in OUTPUTS]
+
+
+@pytest.mark.parametrize("binary", [True, False])
+def test_infer_equals_onnxruntime_on_the_same_file(client, binary):
+    batch = parity_inputs(2, 224, 224, seed=3) if binary else parity_inputs(1, 64, 96, seed=4)
+    tensor = triton.InferInput("rgbd", list(batch.shape), "FP32")
+    tensor.set_data_from_numpy(batch, binary_data=binary)
+    requested = [triton.InferRequestedOutput(name, binary_data=binary) for name in OUTPUTS]
+    result = client.infer("cffgn", [tensor], outputs=requested, request_id="frame-7")
+    expected = _onnxruntime(batch)
+    response = result.get_response()
+    assert response["model_name"] == "cffgn" and response["id"] == "frame-7"
+    for name in OUTPUTS:
+        got = result.as_numpy(name)
+        assert got.shape == (batch.shape[0], 1, *batch.shape[2:]) and got.dtype == np.float32
+        np.testing.assert_allclose(got, expected[name], atol=1e-5, rtol=0)
+    # No outputs named: all four, in binary (the client asks for binary_data_output).
+    everything = client.infer("cffgn", [tensor])
+    np.testing.assert_allclose(everything.as_numpy("width"), expected["width"], atol=1e-5, rtol=0)
+
+
+def test_protocol_errors_reach_the_triton_client(client):
+    with pytest.raises(InferenceServerException, match="unknown model 'ggcnn'") as unknown:
+        client.get_model_metadata("ggcnn")
+    assert unknown.value.status() == "404"
+    odd = triton.InferInput("rgbd", [1, 4, 50, 64], "FP32")
+    odd.set_data_from_numpy(np.zeros((1, 4, 50, 64), np.float32))
+    with pytest.raises(InferenceServerException, match="multiples of 32") as bad:
+        client.infer("cffgn", [odd])
+    assert bad.value.status() == "400"
+    three = triton.InferInput("rgbd", [1, 3, 64, 64], "FP32")
+    three.set_data_from_numpy(np.zeros((1, 3, 64, 64), np.float32))
+    with pytest.raises(InferenceServerException, match=r"shape \[N, 4, H, W\]"):
+        client.infer("cffgn", [three])
+
+
+def _binary_request(shape, payload: bytes, declared: int | None = None) -> tuple[bytes, dict]:
+    header = json.dumps({"inputs": [{"name": "rgbd", "shape": shape, "datatype": "FP32",
+                                     "parameters": {"binary_data_size": len(payload) if declared is None else declared}}],
+                         "outputs": [{"name": "q", "parameters": {"binary_data": True}}]}).encode()
+    return header + payload, {HEADER_LENGTH: str(len(header)), "Content-Type": "application/octet-stream"}
+
+
+def test_binary_bodies_that_do_not_add_up_are_400s(server):
+    url = server.url + "/v2/models/cffgn/infer"
+    good = np.zeros((1, 4, 32, 32), "<f4").tobytes()
+    body, headers = _binary_request([1, 4, 32, 32], good)
+    answer = httpx.post(url, content=body, headers=headers)
+    assert answer.status_code == 200, answer.text
+    length = int(answer.headers[HEADER_LENGTH])
+    document = json.loads(answer.content[:length])
+    assert document["outputs"][0]["parameters"]["binary_data_size"] == len(answer.content) - length == 32 * 32 * 4
+
+    for body, headers, message in [
+        (*_binary_request([1, 4, 32, 32], good[:-4]), "binary_data_size says 16380"),
+        (*_binary_request([1, 4, 32, 32], good + b"\0\0\0\0", declared=len(good)), "16388 bytes follow the header"),
+        (body, {**headers, HEADER_LENGTH: "99999999"}, "does not fit"),
+        (body, {**headers, HEADER_LENGTH: "ten"}, "must be an integer"),
+        (b'{"inputs": []}', {}, "inputs"),
+        (b"not json", {}, "Invalid JSON"),
+    ]:
+        answer = httpx.post(url, content=body, headers=headers)
+        assert answer.status_code == 400, answer.text
+        assert set(answer.json()) == {"error"} and message in answer.json()["error"], answer.json()
