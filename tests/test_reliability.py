@@ -29,6 +29,7 @@ import pytest
 from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, resident_kib
+from grasp.imageio import encode_image
 from service.settings import REPO_ROOT
 from tests.test_reliability_support import artifacts_dir, png_bytes, service_model
 
@@ -89,12 +90,6 @@ def test_schemathesis_finds_no_server_error_and_no_spec_mismatch(server, tmp_pat
 
 
 # ----------------------------------------------------------------- the corpus of bad inputs
-def _encode(extension: str, image: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(extension, image)
-    assert ok
-    return data.tobytes()
-
-
 def _npy(array: np.ndarray) -> bytes:
     stream = io.BytesIO()
     np.save(stream, array)
@@ -145,7 +140,7 @@ CORPUS = {
     "all-NaN depth (.npy)": ({MULTIPART: {"rgb": GOOD_RGB, "depth": _npy(np.full((HEIGHT, WIDTH), np.nan, np.float32))}},
                              422, "no_valid_depth"),
     "all-inf depth (float TIFF)": ({MULTIPART: {"rgb": GOOD_RGB,
-                                                "depth": _encode(".tiff", np.full((HEIGHT, WIDTH), np.inf, np.float32))}},
+                                                "depth": encode_image(np.full((HEIGHT, WIDTH), np.inf, np.float32), ".tiff")}},
                                    422, "no_valid_depth"),
     "all-zero depth (16-bit PNG)": ({MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(np.zeros_like(DEPTH_MM))}},
                                     422, "no_valid_depth"),
@@ -155,7 +150,7 @@ CORPUS = {
     "16-bit rgb": ({MULTIPART: {"rgb": png_bytes(COLOUR.astype(np.uint16) * 256), "depth": GOOD_DEPTH}}, 422,
                    "wrong_bit_depth"),
     "8-bit depth PNG": ({MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(GREY)}}, 422, "wrong_bit_depth"),
-    "JPEG depth": ({MULTIPART: {"rgb": GOOD_RGB, "depth": _encode(".jpg", GREY)}}, 415, "unsupported_format"),
+    "JPEG depth": ({MULTIPART: {"rgb": GOOD_RGB, "depth": encode_image(GREY, ".jpg")}}, 415, "unsupported_format"),
     "missing depth part": ({MULTIPART: {"rgb": GOOD_RGB}}, 400, "missing_part"),
     "oversized body": ({MULTIPART: {"rgb": GOOD_RGB, "depth": _random_bytes(BODY_LIMIT + 1)}}, 413, "body_too_large"),
     "text/plain body": ({"content": b"hello", "headers": {"content-type": "text/plain"}}, 415, "unsupported_media_type"),
