@@ -16,6 +16,7 @@ cos / sin of twice the grasp angle, and ``width`` = opening in pixels / ``WIDTH_
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -28,6 +29,8 @@ from grasp.rectangle import Grasp
 MAP_NAMES = ("q", "cos2", "sin2", "width")
 #: Q values within this of a peak's value form its summit (see find_peaks).
 PEAK_TOLERANCE = 0.1
+# Gaussian smoothing (pixels) of Q, of cos/sin (before atan2) and of the width map.
+Q_SIGMA, ANGLE_SIGMA, WIDTH_SIGMA = 2.0, 2.0, 1.0
 
 
 @dataclass(frozen=True)
@@ -134,18 +137,41 @@ def draw_targets(grasps: Sequence[Grasp], shape) -> GraspMaps:
     return GraspMaps(*maps)
 
 
+def _kernel_radius(sigma: float) -> int:
+    # The kernel OpenCV itself picks for float images (4 sigma each side), stated so that a blur
+    # at one pixel knows how far it reaches.
+    return int(math.ceil(4 * sigma))
+
+
 def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
-    return cv2.GaussianBlur(image, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
+    size = 2 * _kernel_radius(sigma) + 1
+    return cv2.GaussianBlur(image, (size, size), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
+
+
+def _blurred_at(image: np.ndarray, sigma: float, row: int, col: int) -> np.float32:
+    """``_blur(image, sigma)[row, col]`` from the window the kernel reaches: a window cut by the
+    image's border reflects there just as the whole image does."""
+    reach = _kernel_radius(sigma)
+    h, w = image.shape
+    r0, c0 = max(row - reach, 0), max(col - reach, 0)
+    window = np.ascontiguousarray(image[r0:min(row + reach + 1, h), c0:min(col + reach + 1, w)])
+    return _blur(window, sigma)[row - r0, col - c0]
+
+
+def smooth_quality(q: np.ndarray) -> np.ndarray:
+    """The smoothed Q map (what ``smooth`` returns as ``q``)."""
+    return _blur(q, Q_SIGMA)
+
+
+def _angle(cos2, sin2):
+    return (np.float32(0.5) * np.arctan2(sin2, cos2)).astype(np.float32)
 
 
 def smooth(maps: GraspMaps) -> SmoothedMaps:
     """Smoothed ``(q, angle, length_px)`` per SPEC; cos/sin are blurred before atan2."""
-    q = _blur(maps.q, 2.0)
-    cos2 = _blur(maps.cos2, 2.0)
-    sin2 = _blur(maps.sin2, 2.0)
-    angle = (0.5 * np.arctan2(sin2, cos2)).astype(np.float32)
-    length_px = (_blur(maps.width, 1.0) * WIDTH_SCALE).astype(np.float32)
-    return SmoothedMaps(q, angle, length_px)
+    angle = _angle(_blur(maps.cos2, ANGLE_SIGMA), _blur(maps.sin2, ANGLE_SIGMA))
+    length_px = (_blur(maps.width, WIDTH_SIGMA) * WIDTH_SCALE).astype(np.float32)
+    return SmoothedMaps(smooth_quality(maps.q), angle, length_px)
 
 
 def _summit(q: np.ndarray, r: int, c: int, reach: int) -> tuple[float, float, np.ndarray, tuple[int, int]]:
@@ -155,11 +181,15 @@ def _summit(q: np.ndarray, r: int, c: int, reach: int) -> tuple[float, float, np
     """
     h, w = q.shape
     r0, r1, c0, c1 = max(r - reach, 0), min(r + reach + 1, h), max(c - reach, 0), min(c + reach + 1, w)
-    near = (q[r0:r1, c0:c1] >= q[r, c] - PEAK_TOLERANCE).astype(np.uint8)
-    _, labels = cv2.connectedComponents(near, connectivity=8)
-    region = labels == labels[r - r0, c - c0]
-    rows, cols = np.nonzero(region)
-    return rows.mean() + r0, cols.mean() + c0, region, (r0, c0)
+    # A flood fill from the peak visits the summit alone (labelling every component costs more).
+    filled = np.zeros((r1 - r0 + 2, c1 - c0 + 2), np.uint8)
+    floor = float(q[r, c] - np.float32(PEAK_TOLERANCE))
+    _, _, _, (x, y, width, height) = cv2.floodFill(
+        np.ascontiguousarray(q[r0:r1, c0:c1]), filled, (c - c0, r - r0), 0, loDiff=float(q[r, c]) - floor,
+        upDiff=math.inf, flags=8 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (1 << 8))
+    region = filled[1:-1, 1:-1].view(bool)
+    moments = cv2.moments(region[y:y + height, x:x + width].view(np.uint8), binaryImage=True)
+    return (moments["m01"] / moments["m00"] + r0 + y, moments["m10"] / moments["m00"] + c0 + x, region, (r0, c0))
 
 
 def find_peaks(q: np.ndarray, top_k: int, min_distance: int, threshold: float) -> list[tuple[float, float]]:
@@ -175,9 +205,10 @@ def find_peaks(q: np.ndarray, top_k: int, min_distance: int, threshold: float) -
     size = 2 * min_distance + 1
     neighbourhood_max = cv2.dilate(q, cv2.getStructuringElement(cv2.MORPH_RECT, (size, size)),
                                    borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
-    rows, cols = np.nonzero((q >= neighbourhood_max) & (q > threshold))
-    if len(rows) == 0:
+    candidates = cv2.findNonZero(((q >= neighbourhood_max) & (q > threshold)).view(np.uint8))
+    if candidates is None:
         return []
+    cols, rows = candidates.reshape(-1, 2).T
     order = np.argsort(-q[rows, cols], kind="stable")
     rows, cols = rows[order], cols[order]
     alive = np.ones(len(rows), bool)
@@ -205,7 +236,10 @@ def find_peaks(q: np.ndarray, top_k: int, min_distance: int, threshold: float) -
 
 def decode(maps: GraspMaps, top_k: int = 1, min_distance: int = DECODE_MIN_DISTANCE,
            threshold: float = DECODE_THRESHOLD) -> list[Grasp]:
-    """Grasps at the local maxima of the smoothed Q, best first; ``[]`` when none is above ``threshold``."""
+    """Grasps at the local maxima of the smoothed Q, best first; ``[]`` when none is above ``threshold``.
+
+    Only Q is smoothed whole; the angle and the opening are the smoothed maps' values at the peaks,
+    computed there alone (the same numbers as ``smooth``'s, for a fraction of the work)."""
     if not isinstance(maps, GraspMaps):
         raise ValueError(f"decode expects GraspMaps, got {type(maps).__name__}")
     if int(top_k) < 1:
@@ -214,10 +248,11 @@ def decode(maps: GraspMaps, top_k: int = 1, min_distance: int = DECODE_MIN_DISTA
         raise ValueError(f"min_distance must be >= 1, got {min_distance}")
     if not 0.0 <= float(threshold) < 1.0:
         raise ValueError(f"threshold must be in [0, 1), got {threshold}")
-    q, angle, length = smooth(maps)
+    q = smooth_quality(maps.q)
     grasps = []
     for row, col in find_peaks(q, int(top_k), int(min_distance), float(threshold)):
         r, c = int(round(row)), int(round(col))
-        opening = max(float(length[r, c]), 0.0)
-        grasps.append(Grasp(col, row, float(angle[r, c]), opening, opening / 2.0, float(q[r, c])))
+        angle = _angle(_blurred_at(maps.cos2, ANGLE_SIGMA, r, c), _blurred_at(maps.sin2, ANGLE_SIGMA, r, c))
+        opening = max(float(np.float32(_blurred_at(maps.width, WIDTH_SIGMA, r, c) * WIDTH_SCALE)), 0.0)
+        grasps.append(Grasp(col, row, float(angle), opening, opening / 2.0, float(q[r, c])))
     return grasps

@@ -155,3 +155,25 @@ def test_decoded_points_stay_on_their_summit():
             nearby = smoothed[max(r - 10, 0):r + 11, max(c - 10, 0):c + 11].max()
             assert g.quality >= nearby - PEAK_TOLERANCE - 1e-6
             assert g.quality == pytest.approx(smoothed[r, c])
+
+
+@pytest.mark.parametrize("shape", [(224, 224), (160, 96), (9, 7)])
+def test_decode_reads_the_smoothed_maps_at_its_peaks(shape):
+    # decode smooths only Q whole and the other maps around each peak: the numbers must be smooth()'s,
+    # at the border (where the blur reflects) as well as inside.
+    rng = np.random.default_rng(shape[0])
+    arrays = rng.uniform(-1, 1, (4, *shape)).astype(np.float32)
+    arrays[0] = 0.0
+    arrays[0, rng.integers(0, shape[0], 12), rng.integers(0, shape[1], 12)] = 20.0  # separate summits
+    maps = GraspMaps.from_array(arrays)
+    q, angle, length = smooth(maps)
+    grasps = decode(maps, top_k=20, min_distance=2, threshold=0.05)
+    assert len(grasps) >= 2
+    on_border = False
+    for g in grasps:
+        r, c = int(round(g.y)), int(round(g.x))
+        on_border |= min(r, c, shape[0] - 1 - r, shape[1] - 1 - c) < 8
+        assert g.quality == q[r, c]
+        assert g.angle == pytest.approx(float(angle[r, c]), abs=1e-6)
+        assert g.length == pytest.approx(max(float(length[r, c]), 0.0), abs=1e-4)
+    assert on_border
