@@ -119,7 +119,10 @@ def browser(tmp_path_factory):
 
 RESULT_STATE = "const s = document.getElementById('status'); return ['done', 'error'].includes(s.className) && s.className;"
 PAGE_STATE = """
-const image = document.getElementById('overlay');
+const overlay = document.getElementById('overlay');
+const drawn = overlay.getContext('2d').getImageData(0, 0, overlay.width, overlay.height).data;
+let jawPixels = 0;  // the jaws' red (220, 40, 40), which the example image does not have
+for (let i = 0; i < drawn.length; i += 4) jawPixels += drawn[i] > 180 && drawn[i + 1] < 90 && drawn[i + 2] < 90;
 const q = document.getElementById('map-q');
 const pixels = q.getContext('2d').getImageData(0, 0, q.width, q.height).data;
 const distinct = new Set();
@@ -132,7 +135,7 @@ return {
   status: document.getElementById('status').textContent,
   rows: [...document.querySelectorAll('#grasps tbody tr.grasp')].map(r => [...r.cells].map(c => c.textContent)),
   timings: [...document.querySelectorAll('#timings tbody tr')].map(r => r.cells[0].textContent),
-  overlay: [image.complete, image.naturalWidth, image.naturalHeight],
+  overlay: [overlay.width, overlay.height, jawPixels],
   qmap: [q.width, q.height, distinct.size, opaque],
   resources: performance.getEntriesByType('resource').map(e => e.name),
 };
@@ -147,7 +150,8 @@ def _api_grasps(server, rgb: bytes, depth: bytes, top_k: int) -> dict:
 
 
 def _check_page(state: dict, expected: dict, server_url: str, width: int, height: int) -> None:
-    assert state["overlay"] == [True, width, height], state["overlay"]
+    assert state["overlay"][:2] == [width, height], state["overlay"]
+    assert state["overlay"][2] > 20, "no grasp drawn on the overlay"
     grasps = expected["grasps"]
     assert len(grasps) >= 1, "the example should give at least one grasp"
     assert len(state["rows"]) == len(grasps)
@@ -162,6 +166,8 @@ def _check_page(state: dict, expected: dict, server_url: str, width: int, height
     if q.max() - q.min() > 0.02:  # a trained model's Q varies; a fresh one's is nearly flat
         assert state["qmap"][2] > 10, "the Q heat map is one flat colour where Q varies"
     assert {"server total", "round trip /grasp"} <= set(state["timings"])
+    posts = [url.split("?")[0].removeprefix(server_url) for url in state["resources"] if "/grasp" in url]
+    assert posts == ["/grasp"], f"one inference a view, got {posts}"
     outside = [url for url in state["resources"] if not url.startswith(server_url)]
     assert not outside, f"the page fetched from outside the service: {outside}"
 

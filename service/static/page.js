@@ -1,5 +1,6 @@
-// The grasp page: sends the two images to POST /grasp (numbers + maps) and POST /grasp/overlay
-// (the drawing), then fills the table, the timings and the heat maps. No framework, no build step.
+// The grasp page: sends the two images to POST /grasp once, then draws the grasps on the colour
+// image and fills the table, the timings and the heat maps from that one answer (one inference a
+// view). No framework, no build step.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -82,6 +83,43 @@ function showMaps(maps) {
   $("range-width").textContent = `${low.toFixed(0)} to ${high.toFixed(0)}`;
 }
 
+// ------------------------------------------------------------------ the overlay
+// The colours of service/overlay.py (the PNG overlay of POST /grasp/overlay).
+const JAW = "rgb(220, 40, 40)", OPENING = "rgb(40, 200, 60)", BEST = "rgb(255, 215, 0)";
+
+async function drawOverlay(canvas, rgbFile, grasps) {
+  const image = await createImageBitmap(rgbFile);
+  canvas.width = image.width;
+  canvas.height = image.height;
+  const context = canvas.getContext("2d");
+  context.drawImage(image, 0, 0);
+  const thickness = Math.max(1, Math.round(Math.max(image.width, image.height) / 400));
+  const edge = (a, b, colour, width) => {
+    context.strokeStyle = colour;
+    context.lineWidth = width;
+    context.beginPath();
+    context.moveTo(a[0], a[1]);
+    context.lineTo(b[0], b[1]);
+    context.stroke();
+  };
+  // Best last, so on top. Corner 0 -> 1 is the opening axis, so edges 1-2 and 3-0 are the jaws.
+  [...grasps].reverse().forEach((g, reversedIndex) => {
+    const rank = grasps.length - 1 - reversedIndex;
+    const [c0, c1, c2, c3] = g.corners;
+    edge(c0, c1, OPENING, thickness);
+    edge(c2, c3, OPENING, thickness);
+    edge(c1, c2, JAW, thickness + 1);
+    edge(c3, c0, JAW, thickness + 1);
+    context.fillStyle = rank === 0 ? BEST : JAW;
+    context.beginPath();
+    context.arc(g.x, g.y, thickness + 1, 0, 2 * Math.PI);
+    context.fill();
+    context.fillStyle = "white";
+    context.font = `${10 * thickness}px sans-serif`;
+    context.fillText(`${rank + 1}:${g.quality.toFixed(2)}`, g.x + 4, g.y - 4);
+  });
+}
+
 // ------------------------------------------------------------------ numbers
 function cell(row, text) {
   const td = document.createElement("td");
@@ -144,12 +182,6 @@ async function failure(response) {
   }
 }
 
-async function timed(promise) {
-  const start = performance.now();
-  const response = await promise;
-  const body = response.ok ? await (response.headers.get("content-type") === "image/png" ? response.blob() : response.json()) : null;
-  return { response, body, ms: performance.now() - start };
-}
 
 async function detect(rgb, depth) {
   const status = $("status");
@@ -160,24 +192,18 @@ async function detect(rgb, depth) {
   form.append("depth", depth, depth.name || "depth.png");
   const query = parameters().toString();
   try {
-    const [grasp, overlay] = await Promise.all([
-      timed(fetch(`/grasp?${query}`, { method: "POST", body: form })),
-      timed(fetch(`/grasp/overlay?${query}`, { method: "POST", body: form })),
-    ]);
-    for (const { response } of [grasp, overlay]) {
-      if (!response.ok) throw new Error(await failure(response));
-    }
-    const image = $("overlay");
-    const loaded = new Promise((resolve, reject) => { image.onload = resolve; image.onerror = reject; });
-    if (image.src) URL.revokeObjectURL(image.src);
-    image.src = URL.createObjectURL(overlay.body);
-    await loaded;
-    showGrasps(grasp.body.grasps);
-    showTimings(grasp.body.timing_ms, { "round trip /grasp": grasp.ms, "round trip /grasp/overlay": overlay.ms });
-    showMaps(grasp.body.maps);
+    const start = performance.now();
+    const response = await fetch(`/grasp?${query}`, { method: "POST", body: form });
+    if (!response.ok) throw new Error(await failure(response));
+    const answer = await response.json();
+    const roundTrip = performance.now() - start;
+    await drawOverlay($("overlay"), rgb, answer.grasps);
+    showGrasps(answer.grasps);
+    showTimings(answer.timing_ms, { "round trip /grasp": roundTrip });
+    showMaps(answer.maps);
     $("result").hidden = false;
     status.className = "done";
-    status.textContent = `${grasp.body.grasps.length} grasp(s) from ${grasp.body.model.name}.`;
+    status.textContent = `${answer.grasps.length} grasp(s) from ${answer.model.name}.`;
   } catch (error) {
     status.className = "error";
     status.textContent = `Failed: ${error.message}`;
