@@ -255,7 +255,8 @@ class GraspRunner:
         found = decode(replace(crop, q=_suppressed(crop.q, band)), top_k=top_k + 4, min_distance=min_distance,
                        threshold=DECODE_THRESHOLD)
         affine = back_to_image(roi, scale)
-        grasps = [g.transformed(affine) for g in found if _off_band(g, band, shape)][:top_k]
+        kept = [g for g in found if _off_band(g, band, shape)][:top_k]
+        grasps = [g.transformed(affine) for g in kept]  # only those returned: the transform is not free
         maps = smooth(crop) if with_maps else None
         timing["postprocess"] = (time.perf_counter() - start) * 1000
         return Prediction(grasps=grasps, maps=maps, roi=roi, scale=scale, timing_ms=timing)
