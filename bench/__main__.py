@@ -18,11 +18,10 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bench.machine import machine_info
-from grasp.imageio import encode_depth_png, encode_rgb
 from bench.model_bench import ModelBenchConfig, run_model_bench
 from bench.models import ModelFile, cached_export, cffgn_model
 from bench.report import markdown, plot, targets, write_json
-from bench.scene import synthetic_scene
+from bench.scene import network_input, request_parts, synthetic_scene
 from service.settings import REPO_ROOT
 
 RESULTS = REPO_ROOT / "bench" / "results"
@@ -107,17 +106,18 @@ def run(args) -> dict:
         from bench.pipeline_bench import run_pipeline_bench
 
         rgb, depth = synthetic_scene()
-        rgb_bytes, depth_bytes = encode_rgb(rgb), encode_depth_png(depth)
-        report["scene"] = {"width": rgb.shape[1], "height": rgb.shape[0], "rgb_png_bytes": len(rgb_bytes),
-                           "depth_png_bytes": len(depth_bytes)}
-        report["pipeline"] = run_pipeline_bench(models[0].path, rgb_bytes, depth_bytes, args.server_threads,
+        parts = request_parts(rgb, depth)
+        report["scene"] = {"width": rgb.shape[1], "height": rgb.shape[0],
+                           "bytes": {kind: [len(rgb_part), len(depth_part)] for kind, (rgb_part, depth_part, _) in
+                                     parts.items()}}
+        report["pipeline"] = run_pipeline_bench(models[0].path, parts, args.server_threads,
                                                 args.runs or settings["pipeline_runs"])
         report["http"] = None
         if not args.no_http:
             tqdm.write("HTTP end to end ...", file=sys.stderr)
             from bench.http_bench import run_http_bench
 
-            report["http"] = run_http_bench(models[0].path, rgb_bytes, depth_bytes, args.server_threads,
+            report["http"] = run_http_bench(models[0].path, parts, network_input(rgb, depth), args.server_threads,
                                             args.workers, http_seconds, workdir / "server.log")
     report["targets"] = targets(report["model_only"], report["http"], args.threads)
     report["duration_s"] = round(time.perf_counter() - started, 1)

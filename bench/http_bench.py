@@ -1,44 +1,65 @@
 """End to end over HTTP: the real server (``python -m service`` under uvicorn, loopback) answering
-POST /grasp with the 640 x 480 PNG pair, at concurrency 1 (sequential), 4 and 16, each for a
-bounded time, with ``maps=none`` and with the maps. The client runs on the same machine."""
+POST /grasp with the 640 x 480 scene as PNG + 16-bit PNG (at concurrency 1, 4 and 16, with
+``maps=none`` and with the maps), as raw frames (with and without the depth checks), as JPEG +
+16-bit PNG, and POST /v2/models/cffgn/infer with the network input as a binary tensor, each for a
+bounded time. The client runs on the same machine and shares its cores with the server."""
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 from tqdm import tqdm
 
 from bench.server import ServerProcess, resident_kib
 from bench.timing import summarize
 from service.schemas import MAPS_CHOICES
+from service.v2 import HEADER_LENGTH, MODEL_NAME
 
 CONCURRENCY = (1, 4, 16)
+V2_INPUT = "v2-binary"
+# (upload kind, maps, checks, concurrency levels) beyond the PNG pair's full grid.
+FAST_RUNS = (("raw", "none", True, (1, 4)), ("raw", "none", False, (1, 4)), ("jpeg+png16", "none", True, (1,)),
+             (V2_INPUT, "none", False, (1, 4)))
 
 
-async def load(url: str, rgb: bytes, depth: bytes, params: dict, concurrency: int, seconds: float,
-               label: str = "http") -> dict:
-    """``concurrency`` clients posting back to back for ``seconds``; latencies of the successes,
-    the status of every failure, the achieved throughput."""
+def grasp_request(rgb: bytes, depth: bytes, params: dict) -> dict:
+    """httpx keyword arguments of a multipart POST /grasp."""
+    return {"files": {"rgb": ("rgb", rgb, "application/octet-stream"),
+                      "depth": ("depth", depth, "application/octet-stream")}, "params": params}
+
+
+def v2_request(batch: np.ndarray) -> dict:
+    """httpx keyword arguments of a binary-tensor POST /v2/models/cffgn/infer of ``batch`` (FP32 N x 4 x H x W)."""
+    header = json.dumps({"inputs": [{"name": "rgbd", "shape": list(batch.shape), "datatype": "FP32",
+                                     "parameters": {"binary_data_size": batch.nbytes}}],
+                         "parameters": {"binary_data_output": True}}).encode()
+    return {"content": header + np.ascontiguousarray(batch, "<f4").tobytes(),
+            "headers": {HEADER_LENGTH: str(len(header)), "Content-Type": "application/octet-stream"}}
+
+
+async def load_requests(url: str, request: dict, concurrency: int, seconds: float, label: str = "http") -> dict:
+    """``concurrency`` clients posting ``request`` (httpx keyword arguments) back to back for
+    ``seconds``; latencies of the 200s, the status of every failure, the achieved throughput."""
     latencies: list[float] = []
     failures: dict[str, int] = {}
-    files = {"rgb": ("rgb.png", rgb, "image/png"), "depth": ("depth.png", depth, "image/png")}
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
     with tqdm(desc=label, unit="req", leave=False) as bar:
         async with httpx.AsyncClient(timeout=60, limits=limits) as client:
             # One request per client first, untimed: connections open, the server's threads warm.
-            await asyncio.gather(*(client.post(url, files=files, params=params) for _ in range(concurrency)))
+            await asyncio.gather(*(client.post(url, **request) for _ in range(concurrency)))
             deadline = time.perf_counter() + seconds
 
             async def client_loop():
                 while time.perf_counter() < deadline:
                     start = time.perf_counter()
                     try:
-                        response = await client.post(url, files=files, params=params)
-                        ok = response.status_code == 200 and "grasps" in response.json()
-                        key = str(response.status_code)
-                    except (httpx.HTTPError, ValueError) as error:
+                        response = await client.post(url, **request)
+                        ok, key = response.status_code == 200, str(response.status_code)
+                    except httpx.HTTPError as error:
                         ok, key = False, type(error).__name__
                     if ok:
                         latencies.append((time.perf_counter() - start) * 1000)
@@ -57,16 +78,39 @@ async def load(url: str, rgb: bytes, depth: bytes, params: dict, concurrency: in
     return result
 
 
-def run_http_bench(model: Path, rgb: bytes, depth: bytes, threads: int, workers: int, seconds: float,
-                   log: Path, concurrency=CONCURRENCY) -> dict:
+async def load(url: str, rgb: bytes, depth: bytes, params: dict, concurrency: int, seconds: float,
+               label: str = "http") -> dict:
+    """``load_requests`` of a multipart POST /grasp of ``rgb`` and ``depth``."""
+    return await load_requests(url, grasp_request(rgb, depth, params), concurrency, seconds, label)
+
+
+def _runs(parts: dict[str, tuple[bytes, bytes, dict]], network_input: np.ndarray):
+    """(row description, path, request) of every measured run, in report order."""
+    rgb, depth, params = parts["png+png16"]
+    for maps in MAPS_CHOICES:
+        for level in CONCURRENCY:
+            yield {"input": "png+png16", "maps": maps, "checks": True, "concurrency": level}, "/grasp", \
+                grasp_request(rgb, depth, {**params, "maps": maps})
+    for kind, maps, checks, levels in FAST_RUNS:
+        for level in levels:
+            row = {"input": kind, "maps": maps, "checks": checks, "concurrency": level}
+            if kind == V2_INPUT:
+                yield row, f"/v2/models/{MODEL_NAME}/infer", v2_request(network_input)
+            else:
+                rgb, depth, params = parts[kind]
+                yield row, "/grasp", grasp_request(rgb, depth, {**params, "maps": maps, "checks": str(checks).lower()})
+
+
+def run_http_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], network_input: np.ndarray,
+                   threads: int, workers: int, seconds: float, log: Path) -> dict:
+    """``parts``: the scene as each kind of upload; ``network_input``: its 1 x 4 x H x W tensor (for /v2)."""
     env = {"CFFGN_THREADS": str(threads), "CFFGN_WORKERS": str(workers)}
     with ServerProcess(model, log, env=env) as server:
         runs = []
-        for maps in MAPS_CHOICES:
-            for level in concurrency:
-                result = asyncio.run(load(server.url + "/grasp", rgb, depth, {"maps": maps}, level, seconds,
-                                          f"http maps={maps} c={level}"))
-                runs.append({"maps": maps, **result})
+        for row, path, request in _runs(parts, network_input):
+            label = f"http {row['input']} maps={row['maps']} c={row['concurrency']}"
+            result = asyncio.run(load_requests(server.url + path, request, row["concurrency"], seconds, label))
+            runs.append({**row, **result})
         rss_kib = resident_kib(server.pid)
     return {"threads": threads, "workers": workers, "seconds_each": seconds, "server_rss_mib": rss_kib / 1024,
             "runs": runs}

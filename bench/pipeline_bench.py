@@ -1,38 +1,42 @@
-"""The service's pipeline stages, in process (no HTTP): a 640 x 480 RGB PNG and a 16-bit depth PNG
-through ``service.pipeline.handle_grasp`` (decode, preprocess, inference, postprocess as the
-pipeline itself times them), with and without the maps in the response."""
+"""The service's pipeline stages, in process (no HTTP): the 640 x 480 scene as each kind of upload
+(PNG + 16-bit PNG depth, JPEG + 16-bit PNG depth, raw rgb8 + 16UC1 frames) through
+``service.pipeline.handle_grasp`` (decode, preprocess, inference, postprocess as the pipeline
+itself times them), with and without the maps in the response and the depth checks."""
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from bench.timing import summarize, time_calls
 from service.pipeline import handle_grasp
 from service.runner import GraspRunner
-from service.schemas import MAPS_CHOICES, STAGES, GraspOptions
+from service.schemas import MAPS_ENCODING, STAGES, GraspOptions
 from service.settings import Settings
 
+# (upload kind, maps, checks) of each row: the PNG pair as before, then the faster uploads.
+ROWS = (("png+png16", "none", True), ("png+png16", MAPS_ENCODING, True), ("jpeg+png16", "none", True),
+        ("raw", "none", True), ("raw", "none", False))
 
-def run_pipeline_bench(model: Path, rgb_png: bytes, depth_png: bytes, threads: int, runs: int,
+
+def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], threads: int, runs: int,
                        warmup: int = 5) -> list[dict]:
+    """``parts``: the scene as each kind of upload (``bench.scene.request_parts``)."""
     runner = GraspRunner(model, threads)
     runner.warm_up()
     max_pixels = Settings().max_pixels
     results = []
-    for maps in MAPS_CHOICES:
-        options = GraspOptions(maps=maps)
+    for kind, maps, checks in ROWS:
+        rgb, depth, params = parts[kind]
+        options = GraspOptions(maps=maps, checks=checks, **params)
         stages: list[dict] = []
 
         def once():
-            stages.append(handle_grasp(runner, rgb_png, depth_png, options, max_pixels).timing_ms.model_dump())
+            stages.append(handle_grasp(runner, rgb, depth, options, max_pixels).timing_ms.model_dump())
 
-        wall = time_calls(once, runs, warmup, f"pipeline maps={maps}")
+        wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks}")
         timed = stages[warmup:]
         results.append({
-            "maps": maps, "threads": threads, "wall": summarize(wall),
+            "input": kind, "maps": maps, "checks": checks, "threads": threads, "wall": summarize(wall),
             "stages": {s: summarize([t[s] for t in timed]) for s in STAGES},
             "samples_ms": [round(v, 3) for v in wall],
         })
     return results
-

@@ -8,10 +8,12 @@ from pathlib import Path
 from bench.model_bench import ORT_RUNTIME
 from service.schemas import STAGES
 
-# The issue's targets; they are reported, not enforced.
-CFFGN_VS_GGCNN = 1 / 3      # cffgn batch-1 latency at most this fraction of ggcnn's
-E2E_VS_MODEL = 1.5          # HTTP median (maps=none, sequential) at most this times the model-only median
-C4_VS_MODEL = 0.8           # HTTP throughput at concurrency 4 at least this fraction of model-only batch-1's
+# The targets; they are reported, not enforced. The HTTP ones are of the fast path: raw frames,
+# maps=none, without the depth checks (their cost is in the rows beside).
+CFFGN_VS_GGCNN = 1 / 6      # cffgn batch-1 latency at most this fraction of ggcnn's
+E2E_VS_MODEL = 1.5          # HTTP median (sequential) at most this times the model-only median
+C4_VS_MODEL = 0.5           # HTTP throughput at concurrency 4 at least this fraction of model-only batch-1's
+FAST_PATH = {"input": "raw", "maps": "none", "checks": False}
 
 
 def _table(header: list[str], rows: list[list]) -> str:
@@ -35,19 +37,25 @@ def model_table(results: list[dict]) -> str:
                    "params / cffgn"], rows)
 
 
+def _checks(row: dict) -> str:
+    return "on" if row.get("checks", True) else "off"
+
+
 def pipeline_table(results: list[dict]) -> str:
-    rows = [[r["maps"], r["threads"], *(f"{r['stages'][s]['median_ms']:.2f}" for s in STAGES),
+    rows = [[r["input"], r["maps"], _checks(r), r["threads"], *(f"{r['stages'][s]['median_ms']:.2f}" for s in STAGES),
              f"{r['wall']['p90_ms']:.2f}", f"{r['wall']['p99_ms']:.2f}"] for r in results]
-    return _table(["maps", "threads", *STAGES[:-1], f"{STAGES[-1]} (median ms)", "p90 ms", "p99 ms"], rows)
+    return _table(["input", "maps", "checks", "threads", *STAGES[:-1], f"{STAGES[-1]} (median ms)", "p90 ms",
+                   "p99 ms"], rows)
 
 
 def http_table(http: dict) -> str:
     rows = []
     for r in http["runs"]:
         latency = r.get("latency", {})
-        rows.append([r["maps"], r["concurrency"], r["requests"], r["errors"], f"{r['per_s']:.1f}",
+        rows.append([r["input"], r["maps"], _checks(r), r["concurrency"], r["requests"], r["errors"], f"{r['per_s']:.1f}",
                      *(f"{latency[k]:.1f}" if latency else "-" for k in ("median_ms", "p90_ms", "p99_ms"))])
-    return _table(["maps", "concurrency", "requests", "errors", "req/s", "median ms", "p90 ms", "p99 ms"], rows)
+    return _table(["input", "maps", "checks", "concurrency", "requests", "errors", "req/s", "median ms", "p90 ms",
+                   "p99 ms"], rows)
 
 
 def _find(results: list[dict], arch: str, threads: int, runtime: str = ORT_RUNTIME) -> dict | None:
@@ -55,11 +63,11 @@ def _find(results: list[dict], arch: str, threads: int, runtime: str = ORT_RUNTI
                 None)
 
 
-def _http_run(http: dict | None, maps: str, concurrency: int) -> dict | None:
+def _http_run(http: dict | None, concurrency: int, row: dict = FAST_PATH) -> dict | None:
     if not http:
         return None
-    return next((r for r in http["runs"] if r["maps"] == maps and r["concurrency"] == concurrency and "latency" in r),
-                None)
+    return next((r for r in http["runs"] if r["concurrency"] == concurrency and "latency" in r
+                 and all(r.get(key) == value for key, value in row.items())), None)
 
 
 def targets(model_results: list[dict], http: dict | None, threads: tuple[int, ...]) -> list[dict]:
@@ -73,14 +81,15 @@ def targets(model_results: list[dict], http: dict | None, threads: tuple[int, ..
                       "holds": None if value is None else value <= CFFGN_VS_GGCNN})
     server_threads = http["threads"] if http else None
     model = _find(model_results, "cffgn", server_threads) if http else None
-    sequential, c4 = _http_run(http, "none", 1), _http_run(http, "none", 4)
+    sequential, c4 = _http_run(http, 1), _http_run(http, 4)
     value = sequential["latency"]["median_ms"] / model["batch1"]["median_ms"] if sequential and model else None
-    found.append({"target": f"HTTP median (maps=none, sequential) / model-only median ({server_threads} thread(s))",
+    found.append({"target": f"HTTP median, raw frames (maps=none, checks off, sequential) / model-only median "
+                            f"({server_threads} thread(s))",
                   "value": value, "limit": f"<= {E2E_VS_MODEL}",
                   "holds": None if value is None else value <= E2E_VS_MODEL})
     value = c4["per_s"] / model["batch1_per_s"] if c4 and model else None
-    found.append({"target": f"HTTP throughput at concurrency 4 (maps=none) / model-only batch-1 throughput "
-                            f"({server_threads} thread(s))",
+    found.append({"target": f"HTTP throughput, raw frames at concurrency 4 (maps=none, checks off) / model-only "
+                            f"batch-1 throughput ({server_threads} thread(s); the client shares the cores)",
                   "value": value, "limit": f">= {C4_VS_MODEL}",
                   "holds": None if value is None else value >= C4_VS_MODEL})
     return found
@@ -102,7 +111,7 @@ def markdown(report: dict) -> str:
              "Models: " + "; ".join(report["models"]) + ".",
              "### Model only (224 x 224, CPU)", model_table(report["model_only"])]
     if report.get("pipeline"):
-        parts += [f"### Pipeline stages (640 x 480 RGB PNG + 16-bit depth PNG, in process, median ms, "
+        parts += [f"### Pipeline stages (the 640 x 480 scene as each kind of upload, in process, median ms, "
                   f"{report['pipeline'][0]['threads']} thread(s))", pipeline_table(report["pipeline"])]
     if report.get("http"):
         http = report["http"]
@@ -130,10 +139,11 @@ def plot(report: dict, path: Path) -> None:
                 for r in report["model_only"]], True)]
     if report.get("pipeline"):
         panels.append(("Pipeline in process, 640 x 480 (ms)",
-                       [(f"maps={r['maps'].split('-')[0]}", r["samples_ms"]) for r in report["pipeline"]], False))
+                       [(f"{r['input']}\n{r['maps'].split('-')[0]}, checks {_checks(r)}", r["samples_ms"])
+                        for r in report["pipeline"]], False))
     if report.get("http"):
         panels.append(("HTTP end to end (ms)",
-                       [(f"{r['maps'].split('-')[0]}\nc={r['concurrency']}", r["samples_ms"])
+                       [(f"{r['input']}\n{r['maps'].split('-')[0]} {_checks(r)}\nc={r['concurrency']}", r["samples_ms"])
                         for r in report["http"]["runs"] if r["samples_ms"]], True))
     figure, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.8),
                                 gridspec_kw={"width_ratios": [max(2, len(p[1])) for p in panels]})

@@ -1,4 +1,5 @@
-"""A synthetic RGB-D scene to measure with, and the page's bundled example made from it.
+"""A synthetic RGB-D scene to measure with (as each kind of upload and as the network input), and
+the page's bundled example made from it.
 
 ``python -m bench.scene`` rewrites service/static/examples/ (scene-rgb.png + scene-depth.png):
 scene 2 of seed 7 from ``training.synthetic`` (2-3 objects, Cornell-like 640 x 480), cropped to its
@@ -9,15 +10,19 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from grasp.imageio import encode_depth_png, encode_rgb
+from grasp.imageio import depth_units, encode_depth_png, encode_rgb
+from grasp.inputs import make_input
+from service.runner import Roi
 from service.settings import REPO_ROOT
 
 EXAMPLE_DIR = REPO_ROOT / "service" / "static" / "examples"
 EXAMPLE_RGB = "scene-rgb.png"
 EXAMPLE_DEPTH = "scene-depth.png"
 SCENE_SEED, SCENE_INDEX = 7, 2
+JPEG_QUALITY = 95
 
 
 def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[np.ndarray, np.ndarray]:
@@ -26,6 +31,26 @@ def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[n
 
     scene = generate_scene(SceneConfig(style="cornell", objects_min=2, objects_max=3), scene_seed(seed, index))
     return scene.rgb, scene.depth
+
+
+def request_parts(rgb: np.ndarray, depth: np.ndarray) -> dict[str, tuple[bytes, bytes, dict]]:
+    """The scene as each kind of POST /grasp upload the bench measures: (rgb part, depth part, the
+    parameters that describe them)."""
+    height, width = depth.shape
+    return {
+        "png+png16": (encode_rgb(rgb), encode_depth_png(depth), {}),
+        "jpeg+png16": (encode_rgb(rgb, ".jpg", (cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY)), encode_depth_png(depth), {}),
+        "raw": (np.ascontiguousarray(rgb).tobytes(), depth_units(depth).astype("<u2").tobytes(),
+                {"rgb_encoding": "rgb8", "depth_encoding": "16UC1", "width": width, "height": height}),
+    }
+
+
+def network_input(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """The 1 x 4 x 224 x 224 network input of the scene's default ROI (the centred square), as
+    /grasp builds it: what a client of /v2/models/cffgn/infer sends."""
+    roi = Roi.default(depth.shape[1], depth.shape[0])
+    crop = (slice(roi.y, roi.y + roi.h), slice(roi.x, roi.x + roi.w))
+    return make_input(rgb[crop], depth[crop])[None]
 
 
 def centre_crop(image: np.ndarray, width: int, height: int) -> np.ndarray:

@@ -112,12 +112,18 @@ def encode_rgb(rgb, extension: str = ".png", params: tuple[int, ...] = ()) -> by
     return encode_image(cv2.cvtColor(np.asarray(rgb), cv2.COLOR_RGB2BGR), extension, params)
 
 
-def encode_depth_png(depth, depth_scale: float = DEFAULT_DEPTH_SCALE) -> bytes:
-    """float metres as a 16-bit PNG in units of ``depth_scale`` metres; holes (NaN, inf, <= 0) become 0."""
+def depth_units(depth, depth_scale: float = DEFAULT_DEPTH_SCALE) -> np.ndarray:
+    """float metres as uint16 units of ``depth_scale`` metres (a 16-bit depth image, e.g. a z16
+    frame); holes (NaN, inf, <= 0) become 0."""
     d = np.asarray(depth, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         units = np.where(np.isfinite(d) & (d > 0), d / depth_scale, 0.0)
     if units.max(initial=0.0) > np.iinfo(np.uint16).max:
         raise ValueError(f"depth up to {units.max() * depth_scale:.1f} m does not fit 16 bits at "
                          f"{depth_scale} m per unit")
-    return encode_image(np.round(units).astype(np.uint16))
+    return np.round(units).astype(np.uint16)
+
+
+def encode_depth_png(depth, depth_scale: float = DEFAULT_DEPTH_SCALE) -> bytes:
+    """float metres as a 16-bit PNG in units of ``depth_scale`` metres; holes (NaN, inf, <= 0) become 0."""
+    return encode_image(depth_units(depth, depth_scale))

@@ -18,21 +18,29 @@ def _model_result(arch: str, threads: int, median_ms: float, runtime: str = "onn
             "batch1_per_s": 1000.0 / median_ms}
 
 
+def _run(kind: str, checks: bool, concurrency: int, median_ms: float, per_s: float) -> dict:
+    return {"input": kind, "maps": "none", "checks": checks, "concurrency": concurrency,
+            "latency": {"median_ms": median_ms}, "per_s": per_s}
+
+
 def _http(threads: int, sequential_ms: float, c4_per_s: float) -> dict:
+    # The PNG runs and the raw runs with the checks are faster here, to show that only the fast
+    # path (raw frames, checks off) counts.
     return {"threads": threads, "runs": [
-        {"maps": "none", "concurrency": 1, "latency": {"median_ms": sequential_ms}, "per_s": 1000 / sequential_ms},
-        {"maps": "none", "concurrency": 4, "latency": {"median_ms": 4 * sequential_ms}, "per_s": c4_per_s},
+        _run("png+png16", True, 1, 1.0, 1000.0), _run("png+png16", True, 4, 1.0, 4000.0),
+        _run("raw", True, 1, 1.0, 1000.0), _run("raw", True, 4, 1.0, 4000.0),
+        _run("raw", False, 1, sequential_ms, 1000 / sequential_ms), _run("raw", False, 4, 4 * sequential_ms, c4_per_s),
     ]}
 
 
 def test_targets_hold_or_not_by_their_limits():
-    models = [_model_result("cffgn", 1, 10.0), _model_result("ggcnn", 1, 31.0),
-              _model_result("cffgn", 2, 10.0), _model_result("ggcnn", 2, 29.0)]
-    found = targets(models, _http(1, sequential_ms=15.0, c4_per_s=79.0), (1, 2))
+    models = [_model_result("cffgn", 1, 10.0), _model_result("ggcnn", 1, 61.0),
+              _model_result("cffgn", 2, 10.0), _model_result("ggcnn", 2, 55.0)]
+    found = targets(models, _http(1, sequential_ms=15.0, c4_per_s=49.0), (1, 2))
     assert [t["holds"] for t in found] == [True, False, True, False]
-    assert abs(found[0]["value"] - 10 / 31) < 1e-9
+    assert abs(found[0]["value"] - 10 / 61) < 1e-9     # under 1/6
     assert abs(found[2]["value"] - 1.5) < 1e-9          # 15 ms over 10 ms: exactly at the limit holds
-    assert abs(found[3]["value"] - 0.79) < 1e-9         # 79 req/s over 100 img/s: under 0.8
+    assert abs(found[3]["value"] - 0.49) < 1e-9         # 49 req/s over 100 img/s: under 0.5
     # Without the references or the HTTP part, the targets say so instead of guessing.
     missing = targets([_model_result("cffgn", 1, 10.0)], None, (1,))
     assert [t["holds"] for t in missing] == [None, None, None]
@@ -51,10 +59,19 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
                                                                         ("cffgn", "pytorch-eager")}
     for row in report["model_only"]:
         assert row["batch1"]["n"] == 3 and row["batch1"]["median_ms"] > 0 and row["macs"] > 0
-    assert [p["maps"] for p in report["pipeline"]] == ["none", "float16-base64"]
+    assert [(p["input"], p["maps"], p["checks"]) for p in report["pipeline"]] == [
+        ("png+png16", "none", True), ("png+png16", "float16-base64", True), ("jpeg+png16", "none", True),
+        ("raw", "none", True), ("raw", "none", False)]
+    for row in report["pipeline"]:
+        assert row["stages"]["total"]["median_ms"] >= row["stages"]["inference"]["median_ms"] > 0
+    raw = {p["checks"]: p for p in report["pipeline"] if p["input"] == "raw"}
+    png = report["pipeline"][0]
+    assert raw[True]["stages"]["decode"]["median_ms"] < png["stages"]["decode"]["median_ms"]
     runs = report["http"]["runs"]
-    assert [(r["maps"], r["concurrency"]) for r in runs] == [(m, c) for m in ("none", "float16-base64")
-                                                            for c in (1, 4, 16)]
+    assert [(r["input"], r["maps"], r["checks"], r["concurrency"]) for r in runs] == [
+        *(("png+png16", m, True, c) for m in ("none", "float16-base64") for c in (1, 4, 16)),
+        ("raw", "none", True, 1), ("raw", "none", True, 4), ("raw", "none", False, 1), ("raw", "none", False, 4),
+        ("jpeg+png16", "none", True, 1), ("v2-binary", "none", False, 1), ("v2-binary", "none", False, 4)]
     assert all(r["errors"] == 0 and r["requests"] > 0 for r in runs), runs
     assert str(model.path) in report["models"][0]
     assert "### Targets" in result.stdout and "| cffgn | onnxruntime | 1 |" in result.stdout
