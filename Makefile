@@ -102,7 +102,7 @@ finetune: $(DEV_STAMP)
 		$(foreach s,$(SET),--set $(s))
 
 # ----------------------------------------------------------------- benchmarks, reliability, the page's browser (issue 6)
-.PHONY: bench bench-quick reliability browser
+.PHONY: bench bench-quick profile reliability browser
 
 # Model only, pipeline stages and HTTP end to end; tables on the terminal, bench/results/bench-full.{json,png}.
 bench: $(DEV_STAMP)
@@ -110,6 +110,11 @@ bench: $(DEV_STAMP)
 
 bench-quick: $(DEV_STAMP)
 	$(BIN)/python -m bench --quick
+
+# Where onnxruntime spends an inference (enable_profiling): kernel table of the shipped model (or MODEL=FILE)
+# and the latency at each graph optimisation level, in bench/results/profile-<model>.md.
+profile: $(DEV_STAMP)
+	$(BIN)/python -m export.profile $(if $(MODEL),--model $(MODEL))
 
 # The reliability suite at full length (60 s of load, more schemathesis examples); `make test` runs it short.
 reliability: $(DEV_STAMP)

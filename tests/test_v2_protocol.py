@@ -113,3 +113,17 @@ def test_binary_bodies_that_do_not_add_up_are_400s(server):
         answer = httpx.post(url, content=body, headers=headers)
         assert answer.status_code == 400, answer.text
         assert set(answer.json()) == {"error"} and message in answer.json()["error"], answer.json()
+
+
+def test_the_model_routes_need_the_api_key_where_there_is_one():
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    with TestClient(create_app(Settings(model_path=DEFAULT_MODEL, threads=1, api_key="k"))) as local:
+        assert local.get("/v2/health/live").status_code == 200  # probes need no key
+        assert local.get("/v2/health/ready").json() == {"name": "cffgn", "ready": True}
+        refused = local.get("/v2/models/cffgn")
+        assert refused.status_code == 401 and "X-API-Key" in refused.json()["detail"]
+        assert local.get("/v2/models/cffgn", headers={"X-API-Key": "k"}).json()["platform"] == "onnxruntime_onnx"
