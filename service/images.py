@@ -179,7 +179,8 @@ def decode_rgb(data: bytes, max_pixels: int, part: str = "rgb") -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def _scaled(values: np.ndarray, depth_scale: float) -> np.ndarray:
+def metres_from_units(values: np.ndarray, depth_scale: float) -> np.ndarray:
+    """Integer depth (uint16 units of ``depth_scale`` metres) as float32 metres."""
     return values.astype(np.float32) * np.float32(depth_scale)
 
 
@@ -200,7 +201,7 @@ def decode_depth(data: bytes, max_pixels: int, depth_scale: float = DEFAULT_DEPT
         image = _imdecode(data, part)
         if image.dtype != np.uint16 or image.ndim != 2:
             raise unprocessable("wrong_bit_depth", f"{part}: decodes to {image.shape} {image.dtype}, not H x W uint16")
-        return _scaled(image, depth_scale)
+        return metres_from_units(image, depth_scale)
     if header.format == "tiff":
         image = _imdecode(data, part)
         if image.ndim != 2:
@@ -208,7 +209,7 @@ def decode_depth(data: bytes, max_pixels: int, depth_scale: float = DEFAULT_DEPT
         if image.dtype == np.float32:
             return image
         if image.dtype == np.uint16:
-            return _scaled(image, depth_scale)
+            return metres_from_units(image, depth_scale)
         raise unprocessable("wrong_bit_depth", f"{part}: a depth TIFF must be float32 metres (or uint16), got {image.dtype}")
     _, shape, dtype = _npy_header(data, part)
     if dtype not in (np.dtype("<f4"), np.dtype(">f4"), np.dtype("<u2"), np.dtype(">u2")):
@@ -219,7 +220,7 @@ def decode_depth(data: bytes, max_pixels: int, depth_scale: float = DEFAULT_DEPT
         raise bad_request("truncated_image", f"{part}: the .npy data cannot be read ({error})") from None
     if array.dtype.kind == "f":
         return np.ascontiguousarray(array, dtype=np.float32)
-    return _scaled(array, depth_scale)
+    return metres_from_units(array, depth_scale)
 
 
 # Raw frames: the bare pixel bytes, row-major and little-endian, as in a ROS sensor_msgs/Image.
@@ -256,4 +257,4 @@ def decode_raw_depth(data: bytes, encoding: str, width: int, height: int, max_pi
                      depth_scale: float = DEFAULT_DEPTH_SCALE, part: str = "depth") -> np.ndarray:
     """Raw ``32FC1`` (metres; a view of the bytes) or ``16UC1`` (units of ``depth_scale``) depth as float32 metres."""
     pixels = _raw_pixels(data, RAW_DEPTH_ENCODINGS[encoding], encoding, width, height, max_pixels, part)
-    return pixels if encoding == "32FC1" else _scaled(pixels, depth_scale)
+    return pixels if encoding == "32FC1" else metres_from_units(pixels, depth_scale)

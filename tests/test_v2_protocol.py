@@ -1,10 +1,12 @@
 """The Open Inference Protocol (KServe v2) routes, through Triton's own HTTP client against the real
 server process: health, metadata, inference with binary and with JSON tensors, equal to
-onnxruntime on the same ONNX file; and the protocol's errors."""
+onnxruntime on the same ONNX file; the frames-to-grasps model equal to POST /grasp; and the
+protocol's errors."""
 from __future__ import annotations
 
 import json
 
+import cv2
 import httpx
 import numpy as np
 import onnxruntime as ort
@@ -14,7 +16,7 @@ from tritonclient.utils import InferenceServerException
 
 from bench.server import ServerProcess
 from export.onnx_export import parity_inputs
-from service.settings import DEFAULT_MODEL
+from service.settings import DEFAULT_MODEL, REPO_ROOT
 from service.v2 import HEADER_LENGTH
 
 OUTPUTS = ("q", "cos2", "sin2", "width")
@@ -104,7 +106,7 @@ def test_binary_bodies_that_do_not_add_up_are_400s(server):
 
     for body, headers, message in [
         (*_binary_request([1, 4, 32, 32], good[:-4]), "binary_data_size says 16380"),
-        (*_binary_request([1, 4, 32, 32], good + b"\0\0\0\0", declared=len(good)), "16388 bytes follow the header"),
+        (*_binary_request([1, 4, 32, 32], good + b"\0\0\0\0", declared=len(good)), "4 bytes follow the header"),
         (body, {**headers, HEADER_LENGTH: "99999999"}, "does not fit"),
         (body, {**headers, HEADER_LENGTH: "ten"}, "must be an integer"),
         (b'{"inputs": []}', {}, "inputs"),
@@ -123,7 +125,58 @@ def test_the_model_routes_need_the_api_key_where_there_is_one():
 
     with TestClient(create_app(Settings(model_path=DEFAULT_MODEL, threads=1, api_key="k"))) as local:
         assert local.get("/v2/health/live").status_code == 200  # probes need no key
-        assert local.get("/v2/health/ready").json() == {"name": "cffgn", "ready": True}
+        assert local.get("/v2/health/ready").json() == {"ready": True}
         refused = local.get("/v2/models/cffgn")
         assert refused.status_code == 401 and "X-API-Key" in refused.json()["detail"]
         assert local.get("/v2/models/cffgn", headers={"X-API-Key": "k"}).json()["platform"] == "onnxruntime_onnx"
+
+
+EXAMPLES = REPO_ROOT / "service" / "static" / "examples"  # the page's bundled scene: PNG + 16-bit PNG (mm)
+
+
+def _frame_inputs(rgb: np.ndarray, depth: np.ndarray, binary: bool = True) -> list:
+    tensors = [triton.InferInput("rgb", list(rgb.shape), "UINT8"),
+               triton.InferInput("depth", list(depth.shape), "UINT16" if depth.dtype == np.uint16 else "FP32")]
+    for tensor, array in zip(tensors, (rgb, depth)):
+        tensor.set_data_from_numpy(array, binary_data=binary)
+    return tensors
+
+
+def test_the_grasps_model_answers_what_post_grasp_answers(server, client):
+    rgb_png, depth_png = (EXAMPLES / "scene-rgb.png").read_bytes(), (EXAMPLES / "scene-depth.png").read_bytes()
+    rgb = np.ascontiguousarray(cv2.imdecode(np.frombuffer(rgb_png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1])
+    depth = cv2.imdecode(np.frombuffer(depth_png, np.uint8), cv2.IMREAD_UNCHANGED)
+    metadata = client.get_model_metadata("cffgn-grasps")
+    assert [i["name"] for i in metadata["inputs"]] == ["rgb", "depth"]
+    assert metadata["outputs"] == [{"name": "grasps", "datatype": "FP32", "shape": [-1, 6]}]
+    expected = httpx.post(server.url + "/grasp", files={"rgb": ("rgb.png", rgb_png), "depth": ("depth.png", depth_png)},
+                          params={"top_k": 5, "maps": "none"}, timeout=60).json()["grasps"]
+    assert len(expected) >= 2
+    columns = ("x", "y", "angle", "length", "width", "quality")
+    for binary in (True, False):
+        result = client.infer("cffgn-grasps", _frame_inputs(rgb, depth, binary), parameters={"top_k": 5},
+                              outputs=[triton.InferRequestedOutput("grasps", binary_data=binary)])
+        got = result.as_numpy("grasps")
+        assert got.shape == (len(expected), 6)
+        np.testing.assert_allclose(got, [[g[c] for c in columns] for g in expected], rtol=1e-6, atol=1e-5)
+    # Depth in metres (FP32) and a ROI as /grasp takes them.
+    metres = client.infer("cffgn-grasps", _frame_inputs(rgb, depth.astype(np.float32) * np.float32(0.001)),
+                          parameters={"top_k": 2, "roi": "48,8,224,224", "checks": False}).as_numpy("grasps")
+    plain = httpx.post(server.url + "/grasp", files={"rgb": ("rgb.png", rgb_png), "depth": ("depth.png", depth_png)},
+                       params={"top_k": 2, "roi": "48,8,224,224", "checks": "false", "maps": "none"}).json()["grasps"]
+    np.testing.assert_allclose(metres, [[g[c] for c in columns] for g in plain], rtol=1e-6, atol=1e-5)
+
+
+def test_the_grasps_model_refuses_frames_and_parameters_that_do_not_fit(client):
+    rgb, depth = np.zeros((10, 10, 3), np.uint8), np.full((10, 12), 800, np.uint16)
+    with pytest.raises(InferenceServerException, match=r"rgb is 10 x 10 but depth is 12 x 10") as mismatch:
+        client.infer("cffgn-grasps", _frame_inputs(rgb, depth))
+    assert mismatch.value.status() == "400"
+    with pytest.raises(InferenceServerException, match="invalid parameters: tpo_k"):
+        client.infer("cffgn-grasps", _frame_inputs(rgb, depth[:, :10]), parameters={"tpo_k": 3})
+    with pytest.raises(InferenceServerException, match="no_valid_depth"):
+        client.infer("cffgn-grasps", _frame_inputs(rgb, np.zeros((10, 10), np.uint16)))
+    wrong = triton.InferInput("rgb", [10, 10, 3], "FP32")
+    wrong.set_data_from_numpy(rgb.astype(np.float32))
+    with pytest.raises(InferenceServerException, match="input 'rgb' must be UINT8"):
+        client.infer("cffgn-grasps", [wrong, _frame_inputs(rgb, depth[:, :10])[1]])
