@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.models import ModelFile
-from bench.timing import summarize, time_calls, time_for
+from grasp.timing import summarize, time_calls, time_for
 from grasp.constants import CROP_SIZE
 from service.runner import GraspRunner
 

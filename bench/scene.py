@@ -1,4 +1,5 @@
-"""A synthetic RGB-D scene to measure with, and the page's bundled example made from it.
+"""A synthetic RGB-D scene to measure with (as each kind of upload and as the network input), and
+the page's bundled example made from it.
 
 ``python -m bench.scene`` rewrites service/static/examples/ (scene-rgb.png + scene-depth.png):
 scene 2 of seed 7 from ``training.synthetic`` (2-3 objects, Cornell-like 640 x 480), cropped to its
@@ -12,13 +13,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from grasp.imageio import depth_units, encode_depth_png, encode_rgb
+from grasp.inputs import make_input
+from service.runner import Roi
 from service.settings import REPO_ROOT
 
 EXAMPLE_DIR = REPO_ROOT / "service" / "static" / "examples"
 EXAMPLE_RGB = "scene-rgb.png"
 EXAMPLE_DEPTH = "scene-depth.png"
-DEPTH_SCALE = 0.001  # metres per unit of the 16-bit depth PNG (what the service assumes by default)
 SCENE_SEED, SCENE_INDEX = 7, 2
+JPEG_QUALITY = 95
 
 
 def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[np.ndarray, np.ndarray]:
@@ -29,22 +33,24 @@ def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[n
     return scene.rgb, scene.depth
 
 
-def rgb_png(rgb: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise ValueError("cannot encode the RGB image as PNG")
-    return data.tobytes()
+def request_parts(rgb: np.ndarray, depth: np.ndarray) -> dict[str, tuple[bytes, bytes, dict]]:
+    """The scene as each kind of POST /grasp upload the bench measures: (rgb part, depth part, the
+    parameters that describe them)."""
+    height, width = depth.shape
+    return {
+        "png+png16": (encode_rgb(rgb), encode_depth_png(depth), {}),
+        "jpeg+png16": (encode_rgb(rgb, ".jpg", (cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY)), encode_depth_png(depth), {}),
+        "raw": (np.ascontiguousarray(rgb).tobytes(), depth_units(depth).astype("<u2").tobytes(),
+                {"rgb_encoding": "rgb8", "depth_encoding": "16UC1", "width": width, "height": height}),
+    }
 
 
-def depth_png(depth: np.ndarray, scale: float = DEPTH_SCALE) -> bytes:
-    """16-bit PNG of ``depth`` (metres) in units of ``scale``; holes (NaN, inf, <= 0) become 0."""
-    units = np.where(np.isfinite(depth) & (depth > 0), depth / scale, 0.0)
-    if units.max() > np.iinfo(np.uint16).max:
-        raise ValueError(f"depth up to {units.max() * scale:.1f} m does not fit 16 bits at {scale} m per unit")
-    ok, data = cv2.imencode(".png", np.round(units).astype(np.uint16))
-    if not ok:
-        raise ValueError("cannot encode the depth image as PNG")
-    return data.tobytes()
+def network_input(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """The 1 x 4 x 224 x 224 network input of the scene's default ROI (the centred square), as
+    /grasp builds it: what a client of /v2/models/cffgn/infer sends."""
+    roi = Roi.default(depth.shape[1], depth.shape[0])
+    crop = (slice(roi.y, roi.y + roi.h), slice(roi.x, roi.x + roi.w))
+    return make_input(rgb[crop], depth[crop])[None]
 
 
 def centre_crop(image: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -56,8 +62,8 @@ def write_example(out_dir: Path = EXAMPLE_DIR, width: int = 320, height: int = 2
     rgb, depth = synthetic_scene()
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / EXAMPLE_RGB, out_dir / EXAMPLE_DEPTH]
-    paths[0].write_bytes(rgb_png(centre_crop(rgb, width, height)))
-    paths[1].write_bytes(depth_png(centre_crop(depth, width, height)))
+    paths[0].write_bytes(encode_rgb(centre_crop(rgb, width, height)))
+    paths[1].write_bytes(encode_depth_png(centre_crop(depth, width, height)))
     return paths
 
 

@@ -21,6 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from grasp.constants import DEFAULT_DEPTH_SCALE
+
 DEFAULT_MAX_PIXELS = 4096 * 4096
 # OpenCV's own limits (CV_IO_MAX_IMAGE_WIDTH / _HEIGHT): it refuses a wider or taller image.
 MAX_SIDE = 1 << 20
@@ -73,7 +75,7 @@ def _invalid(code: str, detail: str) -> ImageError:
 class Header:
     """What a file declares about itself, read without decoding it."""
 
-    format: str  # "png", "jpeg", "tiff" or "npy"
+    format: str  # "png", "jpeg", "tiff", "npy" or "raw" (bare pixels)
     width: int
     height: int
     channels: int | None = None
@@ -355,6 +357,47 @@ def decode_depth(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS, depth_scale:
     return _scaled(array, depth_scale, what)
 
 
+# ----------------------------------------------------------------- raw frames
+# The bare pixel bytes, row-major and little-endian, as in a ROS sensor_msgs/Image.
+# Encoding -> (channels, dtype); the names are ROS's.
+RAW_RGB_ENCODINGS = {"rgb8": (3, np.dtype(np.uint8)), "bgr8": (3, np.dtype(np.uint8))}
+RAW_DEPTH_ENCODINGS = {"16UC1": (1, np.dtype("<u2")), "32FC1": (1, np.dtype("<f4"))}
+
+
+def _raw_pixels(data: bytes, layout: tuple[int, np.dtype], encoding: str, width: int, height: int,
+                max_pixels: int, what: str) -> np.ndarray:
+    """A read-only view of ``data`` as ``height x width (x channels)``; the sizes are checked first,
+    so a wrong or huge declaration costs nothing."""
+    _check_size(Header("raw", width, height), what, max_pixels)
+    channels, dtype = layout
+    expected = width * height * channels * dtype.itemsize
+    if len(data) != expected:
+        raise _malformed("raw_size_mismatch",
+                         f"{what}: {encoding} at {width} x {height} is {expected} bytes (width x height x {channels} "
+                         f"channel(s) x {dtype.itemsize} byte(s)), the part has {len(data)}")
+    shape = (height, width, channels) if channels > 1 else (height, width)
+    return np.frombuffer(data, dtype).reshape(shape)
+
+
+def decode_raw_rgb(data: bytes, encoding: str, width: int, height: int, max_pixels: int = DEFAULT_MAX_PIXELS,
+                   what: str = "rgb") -> np.ndarray:
+    """Raw ``rgb8`` / ``bgr8`` bytes as uint8 H x W x 3 in RGB order (a view of the bytes, not a copy)."""
+    pixels = _raw_pixels(data, RAW_RGB_ENCODINGS[encoding], encoding, width, height, max_pixels, what)
+    return pixels if encoding == "rgb8" else pixels[:, :, ::-1]
+
+
+def decode_raw_depth(data: bytes, encoding: str, width: int, height: int, max_pixels: int = DEFAULT_MAX_PIXELS,
+                     depth_scale: float = DEFAULT_DEPTH_SCALE, what: str = "depth") -> np.ndarray:
+    """Raw ``32FC1`` (metres; a view of the bytes) or ``16UC1`` (units of ``depth_scale``) depth as float32 metres."""
+    pixels = _raw_pixels(data, RAW_DEPTH_ENCODINGS[encoding], encoding, width, height, max_pixels, what)
+    return pixels if encoding == "32FC1" else metres_from_units(pixels, depth_scale)
+
+
+def metres_from_units(values: np.ndarray, depth_scale: float) -> np.ndarray:
+    """Integer depth (units of ``depth_scale`` metres) as float32 metres."""
+    return _scaled(values, depth_scale, "depth")
+
+
 # ----------------------------------------------------------------- files
 def _read_bytes(path) -> bytes:
     p = Path(path)
@@ -406,3 +449,33 @@ def write_rgb(path, rgb) -> None:
     p.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(p), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
         raise ValueError(f"could not write {p}")
+
+
+def encode_image(image, extension: str = ".png", params: tuple[int, ...] = ()) -> bytes:
+    """The bytes of ``image`` as OpenCV writes it (colour in BGR order) in the format of ``extension``."""
+    ok, data = cv2.imencode(extension, np.asarray(image), list(params))
+    if not ok:
+        raise ValueError(f"OpenCV cannot encode a {np.asarray(image).dtype} {np.asarray(image).shape} image as {extension}")
+    return data.tobytes()
+
+
+def encode_rgb(rgb, extension: str = ".png", params: tuple[int, ...] = ()) -> bytes:
+    """uint8 ``H x W x 3`` RGB as the bytes of a PNG (or JPEG, ... by ``extension``)."""
+    return encode_image(cv2.cvtColor(np.asarray(rgb), cv2.COLOR_RGB2BGR), extension, params)
+
+
+def depth_units(depth, depth_scale: float = DEFAULT_DEPTH_SCALE) -> np.ndarray:
+    """float metres as uint16 units of ``depth_scale`` metres (a 16-bit depth image, e.g. a z16
+    frame); holes (NaN, inf, <= 0) become 0."""
+    d = np.asarray(depth, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        units = np.where(np.isfinite(d) & (d > 0), d / depth_scale, 0.0)
+    if units.max(initial=0.0) > np.iinfo(np.uint16).max:
+        raise ValueError(f"depth up to {units.max() * depth_scale:.1f} m does not fit 16 bits at "
+                         f"{depth_scale} m per unit")
+    return np.round(units).astype(np.uint16)
+
+
+def encode_depth_png(depth, depth_scale: float = DEFAULT_DEPTH_SCALE) -> bytes:
+    """float metres as a 16-bit PNG in units of ``depth_scale`` metres; holes (NaN, inf, <= 0) become 0."""
+    return encode_image(depth_units(depth, depth_scale))

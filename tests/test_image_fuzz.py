@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from grasp.imageio import JPEG_MAX_SCANS, MAX_SIDE, REASONS, ImageError, decode_depth, decode_rgb
-from tests.test_reliability_support import (jpeg_file, npy_file, npy_with_header, png_file, repeated_scans,
+from tests.support.reliability import (jpeg_file, npy_file, npy_with_header, png_file, repeated_scans,
                                             tiff_declaring, tiff_entry_offsets, tiff_file, tiff_with_a_second_size,
                                             with_tiff_tag)
 

@@ -32,6 +32,7 @@ import pytest
 from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, resident_kib
+from grasp.imageio import encode_image
 from service.__main__ import SHUTDOWN_MESSAGE
 from tests.support.paths import REPO_ROOT
 from tests.support.reliability import (artifacts_dir, jpeg_file, png_bytes, png_file, repeated_scans,
@@ -96,12 +97,6 @@ def test_schemathesis_finds_no_server_error_and_no_spec_mismatch(server, tmp_pat
 
 
 # ----------------------------------------------------------------- the corpus of bad inputs
-def _encode(extension: str, image: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(extension, image)
-    assert ok
-    return data.tobytes()
-
-
 def _npy(array: np.ndarray) -> bytes:
     stream = io.BytesIO()
     np.save(stream, array)
@@ -152,7 +147,7 @@ CORPUS = {
     "all-NaN depth (.npy)": ({MULTIPART: {"rgb": GOOD_RGB, "depth": _npy(np.full((HEIGHT, WIDTH), np.nan, np.float32))}},
                              422, "no_valid_depth"),
     "all-inf depth (float TIFF)": ({MULTIPART: {"rgb": GOOD_RGB,
-                                                "depth": _encode(".tiff", np.full((HEIGHT, WIDTH), np.inf, np.float32))}},
+                                                "depth": encode_image(np.full((HEIGHT, WIDTH), np.inf, np.float32), ".tiff")}},
                                    422, "no_valid_depth"),
     "all-zero depth (16-bit PNG)": ({MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(np.zeros_like(DEPTH_MM))}},
                                     422, "no_valid_depth"),
@@ -162,7 +157,7 @@ CORPUS = {
     "16-bit rgb": ({MULTIPART: {"rgb": png_bytes(COLOUR.astype(np.uint16) * 256), "depth": GOOD_DEPTH}}, 422,
                    "wrong_bit_depth"),
     "8-bit depth PNG": ({MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(GREY)}}, 422, "wrong_bit_depth"),
-    "JPEG depth": ({MULTIPART: {"rgb": GOOD_RGB, "depth": _encode(".jpg", GREY)}}, 415, "unsupported_format"),
+    "JPEG depth": ({MULTIPART: {"rgb": GOOD_RGB, "depth": encode_image(GREY, ".jpg")}}, 415, "unsupported_format"),
     "missing depth part": ({MULTIPART: {"rgb": GOOD_RGB}}, 400, "missing_part"),
     "oversized body": ({MULTIPART: {"rgb": GOOD_RGB, "depth": _random_bytes(BODY_LIMIT + 1)}}, 413, "body_too_large"),
     "text/plain body": ({"content": b"hello", "headers": {"content-type": "text/plain"}}, 415, "unsupported_media_type"),

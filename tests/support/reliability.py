@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from bench.models import ModelFile, cffgn_model
-from bench.scene import depth_png, rgb_png
+from grasp.imageio import encode_depth_png, encode_image, encode_rgb
 from tests.support.paths import REPO_ROOT
 
 MODEL_ENV = "CFFGN_RELIABILITY_MODEL"  # run these tests against another ONNX model (int8, a checkpoint's export)
@@ -35,14 +35,12 @@ def small_scene(width: int = 320, height: int = 240) -> tuple[bytes, bytes]:
     box = (slice(height // 2 - 20, height // 2 + 20), slice(width // 2 - 12, width // 2 + 12))
     rgb[box] = (90, 90, 100)
     depth[box] = 0.75
-    return rgb_png(rgb), depth_png(depth)
+    return encode_rgb(rgb), encode_depth_png(depth)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
     """Any array cv2 can write as PNG (grey, BGR(A), 8 or 16 bit), written as it is."""
-    ok, data = cv2.imencode(".png", image)
-    assert ok
-    return data.tobytes()
+    return encode_image(image)
 
 
 def artifacts_dir() -> Path:
@@ -67,15 +65,11 @@ def png_file(width: int, height: int, bit_depth: int = 8, colour_type: int = 2, 
 
 def jpeg_file(width: int = 40, height: int = 30, progressive: bool = False) -> bytes:
     image = np.random.default_rng(width * height).integers(0, 256, (height, width, 3), dtype=np.uint8)
-    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_PROGRESSIVE, int(progressive)])
-    assert ok
-    return data.tobytes()
+    return encode_image(image, ".jpg", (cv2.IMWRITE_JPEG_PROGRESSIVE, int(progressive)))
 
 
 def tiff_file(array: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".tiff", array)
-    assert ok
-    return data.tobytes()
+    return encode_image(array, ".tiff")
 
 
 def tiff_entry_offsets(data: bytes) -> dict[int, int]:
