@@ -32,7 +32,8 @@ def client(server):  # noqa: F811 (the fixture imported above)
 def test_numpy_frames_give_typed_grasps_with_camera_and_base_poses(client, server):  # noqa: F811
     rgb, depth = disc_scene(centre=CENTRE)
     grasps = client.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE)
-    assert client.raw == takes_raw_frames(httpx.get(f"{server}/openapi.json").json())  # asked once, then kept
+    # This server takes raw frames (asked once, then kept): the numpy arrays went as bare pixels.
+    assert client.raw is True and takes_raw_frames(httpx.get(f"{server}/openapi.json").json())
     with GraspClient(server, raw=False) as encoded:  # PNG and .npy, whatever the server also takes
         assert encoded.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE) == grasps
     best = grasps[0]
