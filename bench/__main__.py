@@ -1,7 +1,7 @@
 """`python -m bench [--quick]` (`make bench`): model-only, pipeline and HTTP benchmarks on the CPU.
 
 Prints Markdown tables and whether each target holds, writes bench/results/bench-{full,quick}.json
-and a PNG plot of the latency distributions beside it. CFFGN is the shipped model
+with the same tables as .md and a PNG plot of the latency distributions beside it. CFFGN is the shipped model
 (models/cffgn-synthetic.onnx) or, where it is absent, a freshly initialised export; the references
 (GG-CNN, GR-ConvNet) are always fresh exports (`python -m export --arch NAME`), cached by the hash
 of the code that made them.
@@ -137,8 +137,10 @@ def main(argv=None) -> int:
         return 1
     write_json(report, out)
     plot(report, out.with_suffix(".png"))
-    print(markdown(report))
-    print(f"wrote {out} and {out.with_suffix('.png')} in {report['duration_s']:.0f} s")
+    tables = markdown(report)
+    out.with_suffix(".md").write_text(tables + "\n")  # what the docs link to instead of copying
+    print(tables)
+    print(f"wrote {out} (.md, .png beside it) in {report['duration_s']:.0f} s")
     return 0
 
 
