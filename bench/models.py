@@ -26,7 +26,7 @@ class ModelFile:
 
     def describe(self) -> str:
         origin = "the shipped model" if self.source == "shipped" else "freshly initialised weights (seed 0)"
-        return f"{self.arch}: {self.path} ({origin})"
+        return f"{self.arch}: {self.path.name} ({origin})"  # the file, not where this machine keeps it
 
 
 def export_fresh(arch: str, out: Path) -> Path:

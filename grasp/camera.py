@@ -1,4 +1,4 @@
-"""From an image grasp to a 3-D gripper pose (SPEC "Camera geometry"), for the service.
+"""From an image grasp to a 3-D gripper pose (docs/conventions.md, "Camera geometry"), for the service.
 
 Frames: the camera's optical frame of ROS REP 103 (x right, y down, z forward, metres).
 A grasp at pixel ``(u, v)`` = ``(grasp.x, grasp.y)`` with robust depth ``z`` is at

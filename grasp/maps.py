@@ -1,4 +1,4 @@
-"""Output maps: training targets and decoding (SPEC "Output maps").
+"""Output maps: training targets and decoding (docs/conventions.md, "Output maps").
 
 ``GraspMaps`` holds four float32 ``H x W`` maps: ``q`` in [0, 1], ``cos2`` / ``sin2`` =
 cos / sin of twice the grasp angle, and ``width`` = opening in pixels / ``WIDTH_SCALE``.
@@ -168,7 +168,7 @@ def _angle(cos2, sin2):
 
 
 def smooth(maps: GraspMaps) -> SmoothedMaps:
-    """Smoothed ``(q, angle, length_px)`` per SPEC; cos/sin are blurred before atan2."""
+    """Smoothed ``(q, angle, length_px)`` as docs/conventions.md defines them; cos/sin are blurred before atan2."""
     angle = _angle(_blur(maps.cos2, ANGLE_SIGMA), _blur(maps.sin2, ANGLE_SIGMA))
     length_px = (_blur(maps.width, WIDTH_SIGMA) * WIDTH_SCALE).astype(np.float32)
     return SmoothedMaps(smooth_quality(maps.q), angle, length_px)

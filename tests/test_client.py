@@ -14,7 +14,7 @@ from service.client import (AsyncGraspClient, GraspClient, RequestRejected, Serv
                             Unauthorized, raw_frames, takes_raw_frames)
 from service.schemas import GraspResult
 from service.settings import Settings
-from tests.test_service_live import _free_socket, model_path, running_server, server  # noqa: F401 (fixtures)
+from tests.support.live import free_socket, model_path, running_server, server  # noqa: F401 (fixtures)
 from tests.support.service import disc_scene
 
 CENTRE = (330, 250)
@@ -81,7 +81,7 @@ def test_rejected_requests_raise_typed_errors_with_the_service_code(client, serv
 
 
 def test_connection_failures_and_timeouts_are_typed(server):  # noqa: F811
-    sock = _free_socket()  # bound, never listening: nothing answers there
+    sock = free_socket()  # bound, never listening: nothing answers there
     rgb, depth = disc_scene()
     with GraspClient(f"http://127.0.0.1:{sock.getsockname()[1]}", raw=False) as nowhere:
         with pytest.raises(ServiceUnreachable) as error:

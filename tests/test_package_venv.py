@@ -22,9 +22,9 @@ from tests.support.paths import REPO_ROOT
 pytest.importorskip("rosbags", reason="rosbags is the [ros] extra (requirements/ros.txt)")
 from rosbags.rosbag2.enums import StoragePlugin  # noqa: E402
 
-from tests.test_rosbag import FRAMES, read_output, write_bag  # noqa: E402
-from tests.test_rosbag import frames  # noqa: E402, F401 (the fixture)
-from tests.test_service_live import _free_socket  # noqa: E402
+from tests.support.rosbag import FRAMES, read_output, write_bag  # noqa: E402
+from tests.support.rosbag import frames  # noqa: E402, F401 (the fixture)
+from tests.support.live import free_socket  # noqa: E402
 
 PACKAGE_SOURCES = ["pyproject.toml", "README.md", "LICENSE", "requirements", "grasp", "service", "robot", "training",
                    "export"]
@@ -94,7 +94,7 @@ def test_installed_cffgn_bag_writes_the_grasps_of_a_bag(installed, frames, tmp_p
 
 @pytest.mark.slow
 def test_installed_cffgn_serve_has_its_page_and_model(installed):
-    sock = _free_socket()
+    sock = free_socket()
     port = sock.getsockname()[1]
     sock.close()
     process = subprocess.Popen([str(installed / "cffgn"), "serve", "--port", str(port)], cwd=installed.parent.parent,

@@ -3,7 +3,6 @@ command-line client, and `python -m service` in a process where importing torch 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import math
 import os
@@ -12,7 +11,6 @@ import socket
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 import urllib.request
 
@@ -20,71 +18,12 @@ import cv2
 import httpx
 import numpy as np
 import pytest
-from hypercorn.asyncio import serve
 
 from service import client as grasp_client
-from service.__main__ import server_config
-from service.app import create_app
-from service.settings import Settings
 from tests.support.paths import REPO_ROOT
-from tests.support.service import controlled_model_path, depth_png, depth_tiff, disc_scene, png
+from tests.support.live import BODY_LIMIT, free_socket, model_path, running_server, server  # noqa: F401 (fixtures)
+from tests.support.service import depth_png, depth_tiff, disc_scene, png
 
-BODY_LIMIT = 4 * 1024 * 1024  # a float32 640 x 480 TIFF is 1.2 MB
-
-
-@pytest.fixture(scope="module")
-def model_path(tmp_path_factory):
-    return controlled_model_path(tmp_path_factory.mktemp("live-model"))
-
-
-def _free_socket() -> socket.socket:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))
-    return sock
-
-
-@pytest.fixture(scope="module")
-def server(model_path):
-    """The app under Hypercorn (as ``python -m service`` serves it) in a thread; yields its base URL."""
-    settings = Settings(model_path=model_path, threads=1, workers=4, queue=28, max_body_bytes=BODY_LIMIT)
-    with running_server(settings) as url:
-        yield url
-
-
-@contextlib.contextmanager
-def running_server(settings: Settings):
-    """The app with ``settings`` served by Hypercorn in a thread; yields its base URL."""
-    sock = _free_socket()
-    port = sock.getsockname()[1]
-    config = server_config(settings)
-    config.bind = [f"fd://{sock.detach()}"]  # Hypercorn owns (and closes) the socket from here
-    config.accesslog = None
-    stopping = threading.Event()
-
-    async def until_stopped():
-        while not stopping.is_set():
-            await asyncio.sleep(0.05)
-
-    thread = threading.Thread(target=lambda: asyncio.run(serve(create_app(settings), config,
-                                                               shutdown_trigger=until_stopped)), daemon=True)
-    thread.start()
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            if httpx.get(url + "/ready", timeout=2).status_code == 200:
-                break
-        except httpx.TransportError:
-            pass
-        if time.monotonic() > deadline or not thread.is_alive():
-            pytest.fail("the test server did not start")
-        time.sleep(0.05)
-    try:
-        yield url
-    finally:
-        stopping.set()
-        thread.join(timeout=10)
 
 
 def test_32_concurrent_requests_each_get_their_own_answer(server):
@@ -193,7 +132,7 @@ def test_service_serves_where_torch_cannot_be_imported(model_path, tmp_path):
                            capture_output=True, text=True)
     assert probe.returncode != 0 and "not allowed" in probe.stderr  # the blocker works
 
-    sock = _free_socket()
+    sock = free_socket()
     port = sock.getsockname()[1]
     sock.close()
     env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{REPO_ROOT}", "CFFGN_MODEL": str(model_path),

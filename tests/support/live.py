@@ -1,0 +1,75 @@
+"""A live server for the tests: the app under Hypercorn in a thread, as `python -m service` serves it
+(no tests here). Test modules import the fixtures they use."""
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+import threading
+import time
+
+import httpx
+import pytest
+from hypercorn.asyncio import serve
+
+from service.__main__ import server_config
+from service.app import create_app
+from service.settings import Settings
+from tests.support.service import controlled_model_path
+
+BODY_LIMIT = 4 * 1024 * 1024  # a float32 640 x 480 TIFF is 1.2 MB
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    return controlled_model_path(tmp_path_factory.mktemp("live-model"))
+
+
+def free_socket() -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", 0))
+    return sock
+
+
+@pytest.fixture(scope="module")
+def server(model_path):
+    """The app under Hypercorn (as ``python -m service`` serves it) in a thread; yields its base URL."""
+    settings = Settings(model_path=model_path, threads=1, workers=4, queue=28, max_body_bytes=BODY_LIMIT)
+    with running_server(settings) as url:
+        yield url
+
+
+@contextlib.contextmanager
+def running_server(settings: Settings):
+    """The app with ``settings`` served by Hypercorn in a thread; yields its base URL."""
+    sock = free_socket()
+    port = sock.getsockname()[1]
+    config = server_config(settings)
+    config.bind = [f"fd://{sock.detach()}"]  # Hypercorn owns (and closes) the socket from here
+    config.accesslog = None
+    stopping = threading.Event()
+
+    async def until_stopped():
+        while not stopping.is_set():
+            await asyncio.sleep(0.05)
+
+    thread = threading.Thread(target=lambda: asyncio.run(serve(create_app(settings), config,
+                                                               shutdown_trigger=until_stopped)), daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            if httpx.get(url + "/ready", timeout=2).status_code == 200:
+                break
+        except httpx.TransportError:
+            pass
+        if time.monotonic() > deadline or not thread.is_alive():
+            pytest.fail("the test server did not start")
+        time.sleep(0.05)
+    try:
+        yield url
+    finally:
+        stopping.set()
+        thread.join(timeout=10)
