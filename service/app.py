@@ -22,7 +22,6 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.security import APIKeyHeader
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
-from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
@@ -32,6 +31,7 @@ from service.errors import ServiceError, bad_request, unprocessable, unsupported
 from grasp.overlay import draw_grasps
 from service.limits import AdmissionMiddleware, BodyLimitMiddleware, SecurityHeadersMiddleware
 from service.metrics import Metrics, MetricsMiddleware
+from service.multipart import MultipartError, file_parts
 from service.pipeline import decode_images, grasp_response, handle_grasp
 from service.runner import GraspRunner, PredictionError
 from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,
@@ -90,11 +90,13 @@ def _validation_message(errors) -> str:
 
 
 # ----------------------------------------------------------------- dependencies
-def get_settings(request: Request) -> Settings:
+# Coroutines although they never wait: FastAPI runs a plain function dependency in a worker thread,
+# a thread hop for each of them on every request.
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_runner(request: Request) -> GraspRunner:
+async def get_runner(request: Request) -> GraspRunner:
     runner = getattr(request.app.state, "runner", None)
     if runner is None or not runner.warm:
         raise ServiceError(503, "not_ready", "the model is not loaded yet")
@@ -105,8 +107,8 @@ api_key_header = APIKeyHeader(name=API_KEY_HEADER, auto_error=False,
                               description="Needed only when the service runs with CFFGN_API_KEY set.")
 
 
-def require_api_key(settings: Annotated[Settings, Depends(get_settings)],
-                    key: Annotated[str | None, Security(api_key_header)] = None) -> None:
+async def require_api_key(settings: Annotated[Settings, Depends(get_settings)],
+                          key: Annotated[str | None, Security(api_key_header)] = None) -> None:
     if settings.api_key and not (key and secrets.compare_digest(key.encode(), settings.api_key.encode())):
         raise ServiceError(401, "unauthorized", f"a valid {API_KEY_HEADER} header is required")
 
@@ -114,18 +116,17 @@ def require_api_key(settings: Annotated[Settings, Depends(get_settings)],
 # ----------------------------------------------------------------- reading the request
 async def _multipart_images(request: Request) -> tuple[bytes, bytes]:
     try:
-        form = await request.form(max_files=len(IMAGE_PARTS), max_fields=16)
-    except StarletteHTTPException as error:
-        raise bad_request("invalid_multipart", f"the multipart body cannot be parsed: {error.detail}") from None
+        parts = await file_parts(request.stream(), request.headers["content-type"], max_files=len(IMAGE_PARTS),
+                                 max_fields=16)
+    except MultipartError as error:
+        raise bad_request("invalid_multipart", f"the multipart body cannot be parsed: {error}") from None
     images = []
     for part in IMAGE_PARTS:
-        value = form.get(part)
-        if value is None:
+        if part not in parts:
             raise bad_request("missing_part", f"multipart part '{part}' is missing (send files 'rgb' and 'depth')")
-        if not isinstance(value, UploadFile):
+        if parts[part] is None:
             raise bad_request("missing_part", f"multipart part '{part}' must be a file, not a text field")
-        images.append(await value.read())
-    await form.close()
+        images.append(parts[part])
     return images[0], images[1]
 
 
