@@ -2,18 +2,23 @@
 POST /grasp with the 640 x 480 scene as PNG + 16-bit PNG (at concurrency 1, 4 and 16, with
 ``maps=none`` and with the maps), as raw frames (with and without the depth checks), as JPEG +
 16-bit PNG, and POST /v2/models/cffgn/infer with the network input as a binary tensor, each for a
-bounded time. The client runs on the same machine and shares its cores with the server."""
+bounded time, from an httpx client. The raw frames also come sequentially from a plain socket
+that sends a body encoded once: the server's share without an HTTP client library's. The clients
+run on the same machine and share its cores with the server."""
 from __future__ import annotations
 
 import asyncio
 import json
+import socket
 import time
 from pathlib import Path
 
+import h11
 import httpx
 import numpy as np
 from tqdm import tqdm
 
+from bench.report import HTTPX_CLIENT
 from bench.server import ServerProcess, resident_kib
 from grasp.timing import summarize
 from service.schemas import MAPS_CHOICES
@@ -21,6 +26,7 @@ from service.v2 import HEADER_LENGTH, MODEL_NAME
 
 CONCURRENCY = (1, 4, 16)
 V2_INPUT = "v2-binary"
+SOCKET_CLIENT = "socket"
 # (upload kind, maps, checks, concurrency levels) beyond the PNG pair's full grid.
 FAST_RUNS = (("raw", "none", True, (1, 4)), ("raw", "none", False, (1, 4)), ("jpeg+png16", "none", True, (1,)),
              (V2_INPUT, "none", False, (1, 4)))
@@ -70,6 +76,10 @@ async def load_requests(url: str, request: dict, concurrency: int, seconds: floa
             began = time.perf_counter()
             await asyncio.gather(*(client_loop() for _ in range(concurrency)))
             elapsed = time.perf_counter() - began
+    return _load_result(concurrency, elapsed, latencies, failures)
+
+
+def _load_result(concurrency: int, elapsed: float, latencies: list[float], failures: dict[str, int]) -> dict:
     result = {"concurrency": concurrency, "seconds": elapsed, "requests": len(latencies),
               "errors": sum(failures.values()), "failures": failures,
               "per_s": len(latencies) / elapsed, "samples_ms": [round(v, 3) for v in latencies]}
@@ -84,21 +94,77 @@ async def load(url: str, rgb: bytes, depth: bytes, params: dict, concurrency: in
     return await load_requests(url, grasp_request(rgb, depth, params), concurrency, seconds, label)
 
 
+def _socket_exchange(sock: socket.socket, request: httpx.Request, body: bytes) -> tuple[int, bool]:
+    """One request over ``sock``, the body sent as it is: the answer's status and whether the
+    connection can carry the next request."""
+    connection = h11.Connection(h11.CLIENT)
+    sock.sendall(connection.send(h11.Request(method=request.method, target=request.url.raw_path,
+                                             headers=list(request.headers.raw))))
+    for piece in connection.send_with_data_passthrough(h11.Data(data=body)):
+        sock.sendall(piece)
+    connection.send(h11.EndOfMessage())
+    status = 0
+    while True:
+        event = connection.next_event()
+        if event is h11.NEED_DATA:
+            connection.receive_data(sock.recv(1 << 16))
+        elif isinstance(event, h11.Response):
+            status = event.status_code
+        elif isinstance(event, h11.EndOfMessage):
+            return status, connection.our_state is h11.DONE and connection.their_state is h11.DONE
+
+
+def socket_requests(url: str, request: dict, seconds: float) -> dict:
+    """``load_requests`` at concurrency 1 from a plain socket, the body encoded once by httpx."""
+    prepared = httpx.Request("POST", url, **request)
+    body = prepared.read()
+    address = (prepared.url.host, prepared.url.port)
+    latencies: list[float] = []
+    failures: dict[str, int] = {}
+    sock = None
+    began = None  # the first exchange is untimed, as the httpx clients' first request
+    while began is None or time.perf_counter() - began < seconds:
+        if sock is None:
+            sock = socket.create_connection(address, timeout=60)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as httpx's: no waiting for ACKs
+        start = time.perf_counter()
+        try:
+            status, reusable = _socket_exchange(sock, prepared, body)
+        except (OSError, h11.ProtocolError) as error:
+            status, reusable = type(error).__name__, False
+        if began is None:
+            began = time.perf_counter()
+        elif status == 200:
+            latencies.append((time.perf_counter() - start) * 1000)
+        else:
+            failures[str(status)] = failures.get(str(status), 0) + 1
+        if not reusable:
+            sock.close()
+            sock = None
+    elapsed = time.perf_counter() - began
+    if sock is not None:
+        sock.close()
+    return _load_result(1, elapsed, latencies, failures)
+
+
 def _runs(parts: dict[str, tuple[bytes, bytes, dict]], network_input: np.ndarray):
     """(row description, path, request) of every measured run, in report order."""
     rgb, depth, params = parts["png+png16"]
     for maps in MAPS_CHOICES:
         for level in CONCURRENCY:
-            yield {"input": "png+png16", "maps": maps, "checks": True, "concurrency": level}, "/grasp", \
-                grasp_request(rgb, depth, {**params, "maps": maps})
+            yield {"input": "png+png16", "maps": maps, "checks": True, "concurrency": level,
+                   "client": HTTPX_CLIENT}, "/grasp", grasp_request(rgb, depth, {**params, "maps": maps})
     for kind, maps, checks, levels in FAST_RUNS:
         for level in levels:
-            row = {"input": kind, "maps": maps, "checks": checks, "concurrency": level}
+            row = {"input": kind, "maps": maps, "checks": checks, "concurrency": level, "client": HTTPX_CLIENT}
             if kind == V2_INPUT:
                 yield row, f"/v2/models/{MODEL_NAME}/infer", v2_request(network_input)
             else:
                 rgb, depth, params = parts[kind]
                 yield row, "/grasp", grasp_request(rgb, depth, {**params, "maps": maps, "checks": str(checks).lower()})
+    rgb, depth, params = parts["raw"]
+    yield {"input": "raw", "maps": "none", "checks": False, "concurrency": 1, "client": SOCKET_CLIENT}, "/grasp", \
+        grasp_request(rgb, depth, {**params, "maps": "none", "checks": "false"})
 
 
 def run_http_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], network_input: np.ndarray,
@@ -111,7 +177,10 @@ def run_http_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], net
         runs = []
         for row, path, request in _runs(parts, network_input):
             label = f"http {row['input']} maps={row['maps']} c={row['concurrency']}"
-            result = asyncio.run(load_requests(server.url + path, request, row["concurrency"], seconds, label))
+            if row["client"] == SOCKET_CLIENT:
+                result = socket_requests(server.url + path, request, seconds)
+            else:
+                result = asyncio.run(load_requests(server.url + path, request, row["concurrency"], seconds, label))
             runs.append({**row, **result})
         rss_kib = resident_kib(server.pid)
     return {"threads": threads, "workers": workers, "seconds_each": seconds, "server_rss_mib": rss_kib / 1024,

@@ -14,6 +14,7 @@ CFFGN_VS_GGCNN = 1 / 6      # cffgn batch-1 latency at most this fraction of ggc
 E2E_VS_MODEL = 1.5          # HTTP median (sequential) at most this times the model-only median
 C4_VS_MODEL = 0.5           # HTTP throughput at concurrency 4 at least this fraction of model-only batch-1's
 FAST_PATH = {"input": "raw", "maps": "none", "checks": False}
+HTTPX_CLIENT = "httpx"  # the targets' client; the plain-socket row shows the server's share alone
 
 
 def _table(header: list[str], rows: list[list]) -> str:
@@ -52,9 +53,10 @@ def http_table(http: dict) -> str:
     rows = []
     for r in http["runs"]:
         latency = r.get("latency", {})
-        rows.append([r["input"], r["maps"], _checks(r), r["concurrency"], r["requests"], r["errors"], f"{r['per_s']:.1f}",
+        rows.append([r["input"], r["maps"], _checks(r), r.get("client", HTTPX_CLIENT), r["concurrency"], r["requests"],
+                     r["errors"], f"{r['per_s']:.1f}",
                      *(f"{latency[k]:.1f}" if latency else "-" for k in ("median_ms", "p90_ms", "p99_ms"))])
-    return _table(["input", "maps", "checks", "concurrency", "requests", "errors", "req/s", "median ms", "p90 ms",
+    return _table(["input", "maps", "checks", "client", "concurrency", "requests", "errors", "req/s", "median ms", "p90 ms",
                    "p99 ms"], rows)
 
 
@@ -67,6 +69,7 @@ def _http_run(http: dict | None, concurrency: int, row: dict = FAST_PATH) -> dic
     if not http:
         return None
     return next((r for r in http["runs"] if r["concurrency"] == concurrency and "latency" in r
+                 and r.get("client", HTTPX_CLIENT) == HTTPX_CLIENT
                  and all(r.get(key) == value for key, value in row.items())), None)
 
 
@@ -143,7 +146,8 @@ def plot(report: dict, path: Path) -> None:
                         for r in report["pipeline"]], False))
     if report.get("http"):
         panels.append(("HTTP end to end (ms)",
-                       [(f"{r['input']}\n{r['maps'].split('-')[0]} {_checks(r)}\nc={r['concurrency']}", r["samples_ms"])
+                       [(f"{r['input']}\n{r['maps'].split('-')[0]} {_checks(r)}\n{r.get('client', HTTPX_CLIENT)} "
+                         f"c={r['concurrency']}", r["samples_ms"])
                         for r in report["http"]["runs"] if r["samples_ms"]], True))
     figure, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.8),
                                 gridspec_kw={"width_ratios": [max(2, len(p[1])) for p in panels]})

@@ -30,6 +30,7 @@ def _http(threads: int, sequential_ms: float, c4_per_s: float) -> dict:
         _run("png+png16", True, 1, 1.0, 1000.0), _run("png+png16", True, 4, 1.0, 4000.0),
         _run("raw", True, 1, 1.0, 1000.0), _run("raw", True, 4, 1.0, 4000.0),
         _run("raw", False, 1, sequential_ms, 1000 / sequential_ms), _run("raw", False, 4, 4 * sequential_ms, c4_per_s),
+        {**_run("raw", False, 1, 1.0, 1000.0), "client": "socket"},  # the server's share alone: not a target
     ]}
 
 
@@ -68,10 +69,12 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
     png = report["pipeline"][0]
     assert raw[True]["stages"]["decode"]["median_ms"] < png["stages"]["decode"]["median_ms"]
     runs = report["http"]["runs"]
-    assert [(r["input"], r["maps"], r["checks"], r["concurrency"]) for r in runs] == [
-        *(("png+png16", m, True, c) for m in ("none", "float16-base64") for c in (1, 4, 16)),
-        ("raw", "none", True, 1), ("raw", "none", True, 4), ("raw", "none", False, 1), ("raw", "none", False, 4),
-        ("jpeg+png16", "none", True, 1), ("v2-binary", "none", False, 1), ("v2-binary", "none", False, 4)]
+    assert [(r["input"], r["maps"], r["checks"], r["concurrency"], r["client"]) for r in runs] == [
+        *(("png+png16", m, True, c, "httpx") for m in ("none", "float16-base64") for c in (1, 4, 16)),
+        ("raw", "none", True, 1, "httpx"), ("raw", "none", True, 4, "httpx"), ("raw", "none", False, 1, "httpx"),
+        ("raw", "none", False, 4, "httpx"), ("jpeg+png16", "none", True, 1, "httpx"),
+        ("v2-binary", "none", False, 1, "httpx"), ("v2-binary", "none", False, 4, "httpx"),
+        ("raw", "none", False, 1, "socket")]
     assert all(r["errors"] == 0 and r["requests"] > 0 for r in runs), runs
     assert str(model.path) in report["models"][0]
     assert "### Targets" in result.stdout and "| cffgn | onnxruntime | 1 |" in result.stdout
