@@ -90,7 +90,7 @@ spec:
             capabilities:
               drop: ["ALL"]
           volumeMounts:
-            - name: tmp          # large multipart uploads spool to /tmp
+            - name: tmp          # a writable /tmp under the read-only root (uploads stay in memory)
               mountPath: /tmp
             - name: models       # optional: another model, see the comment at the top
               mountPath: /models
