@@ -30,6 +30,7 @@ def server_config(settings: Settings) -> Config:
     config.graceful_timeout = settings.shutdown_timeout
     config.accesslog = "-"
     config.errorlog = "-"
+    config.include_server_header = False  # the server and its version tell a scanner nothing it needs
     return config
 
 

@@ -5,7 +5,6 @@ import subprocess
 from pathlib import Path
 
 import pytest
-import torch
 
 from training.checkpoint import load_checkpoint
 from training.config import load_config

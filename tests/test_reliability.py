@@ -366,6 +366,7 @@ def test_answers_carry_the_security_headers_and_health_answers_head(server):
                      httpx.get(server.url + "/nowhere"), post_good(server.url)):
         assert response.headers["x-content-type-options"] == "nosniff", response.headers
         assert response.headers["x-frame-options"] == "DENY"
+        assert "server" not in response.headers
     head = httpx.head(server.url + "/health")
     assert head.status_code == 200 and head.content == b""
 
