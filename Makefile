@@ -102,7 +102,7 @@ finetune: $(DEV_STAMP)
 		$(foreach s,$(SET),--set $(s))
 
 # ----------------------------------------------------------------- benchmarks, reliability, the page's browser
-.PHONY: bench bench-quick profile reliability browser
+.PHONY: bench bench-quick profile reliability browser page-figure
 
 # Model only, pipeline stages and HTTP end to end; tables on the terminal, bench/results/bench-full.{json,png}.
 bench: $(DEV_STAMP)
@@ -119,6 +119,11 @@ profile: $(DEV_STAMP)
 # The reliability suite at full length (60 s of load, more schemathesis examples); `make test` runs it short.
 reliability: $(DEV_STAMP)
 	CFFGN_RELIABILITY=long $(BIN)/python -m pytest -q tests/test_reliability.py
+
+# docs/page.png: the page test's screenshot of the bundled example with the shipped model.
+page-figure: $(DEV_STAMP) browser
+	$(BIN)/python -m pytest -q tests/test_page.py
+	cp tests/artifacts/page-example.png docs/page.png
 
 # Chromium + chromedriver for the page test (tests/test_page.py skips, saying why, where this fails).
 browser:
