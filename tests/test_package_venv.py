@@ -11,7 +11,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 import urllib.request
 from pathlib import Path
 
@@ -24,7 +23,8 @@ from rosbags.rosbag2.enums import StoragePlugin  # noqa: E402
 
 from tests.support.rosbag import FRAMES, read_output, write_bag  # noqa: E402
 from tests.support.rosbag import frames  # noqa: E402, F401 (the fixture)
-from tests.support.live import free_socket  # noqa: E402
+from bench.server import free_port  # noqa: E402
+from tests.support.live import wait_until_ready  # noqa: E402
 
 PACKAGE_SOURCES = ["pyproject.toml", "README.md", "LICENSE", "requirements", "grasp", "service", "robot", "training",
                    "export"]
@@ -94,23 +94,12 @@ def test_installed_cffgn_bag_writes_the_grasps_of_a_bag(installed, frames, tmp_p
 
 @pytest.mark.slow
 def test_installed_cffgn_serve_has_its_page_and_model(installed):
-    sock = free_socket()
-    port = sock.getsockname()[1]
-    sock.close()
+    port = free_port()
     process = subprocess.Popen([str(installed / "cffgn"), "serve", "--port", str(port)], cwd=installed.parent.parent,
                                env={k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "CFFGN_MODEL")},
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/ready", timeout=2) as reply:
-                    assert json.loads(reply.read())["ready"] is True
-                    break
-            except OSError:
-                if process.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"cffgn serve did not start:\n{process.communicate()[0]}")
-                time.sleep(0.2)
+        wait_until_ready(port, process, "cffgn serve")
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5) as reply:
             assert reply.status == 200 and b"<html" in reply.read().lower()
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/model", timeout=5) as reply:

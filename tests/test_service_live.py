@@ -11,17 +11,17 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
-import urllib.request
 
 import cv2
 import httpx
 import numpy as np
 import pytest
 
+from bench.server import free_port
 from service import client as grasp_client
 from tests.support.paths import REPO_ROOT
-from tests.support.live import BODY_LIMIT, free_socket, model_path, running_server, server  # noqa: F401 (fixtures)
+from tests.support.live import BODY_LIMIT, model_path, server  # noqa: F401 (fixtures)
+from tests.support.live import wait_until_ready
 from tests.support.service import depth_png, depth_tiff, disc_scene, png
 
 
@@ -132,24 +132,13 @@ def test_service_serves_where_torch_cannot_be_imported(model_path, tmp_path):
                            capture_output=True, text=True)
     assert probe.returncode != 0 and "not allowed" in probe.stderr  # the blocker works
 
-    sock = free_socket()
-    port = sock.getsockname()[1]
-    sock.close()
+    port = free_port()
     env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{REPO_ROOT}", "CFFGN_MODEL": str(model_path),
            "HOST": "127.0.0.1", "PORT": str(port), "CFFGN_THREADS": "1"}
     process = subprocess.Popen([sys.executable, "-m", "service"], cwd=REPO_ROOT, env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{port}/ready", timeout=2) as reply:
-                    assert json.loads(reply.read())["ready"] is True
-                    break
-            except OSError:
-                if process.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail(f"the service did not start without torch:\n{process.communicate()[0]}")
-                time.sleep(0.2)
+        wait_until_ready(port, process, "the service without torch")
         rgb, depth = disc_scene(centre=(330, 250))
         result = grasp_client.request_grasps(f"http://127.0.0.1:{port}", png(rgb), depth_png(depth), {})
         best = result["grasps"][0]

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import socket
+import subprocess
 import threading
 import time
+import urllib.request
 
 import httpx
 import pytest
@@ -73,3 +76,18 @@ def running_server(settings: Settings):
     finally:
         stopping.set()
         thread.join(timeout=10)
+
+
+def wait_until_ready(port: int, process: subprocess.Popen, what: str, timeout: float = 60.0) -> None:
+    """Until a server ``process`` started on ``port`` answers GET /ready as ready; fails the test with
+    its output where it exits or takes longer than ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/ready", timeout=2) as reply:
+                assert json.loads(reply.read())["ready"] is True
+                return
+        except OSError:
+            if process.poll() is not None or time.monotonic() > deadline:
+                pytest.fail(f"{what} did not start:\n{process.communicate()[0]}")
+            time.sleep(0.2)
