@@ -27,7 +27,7 @@ from starlette.requests import ClientDisconnect
 
 from grasp.imageio import encode_rgb
 from grasp.rectangle import Grasp
-from service.errors import ServiceError, bad_request, unprocessable, unsupported
+from service.errors import ServiceError, bad_request, unprocessable, unsupported, validation_message
 from grasp.overlay import draw_grasps
 from service.limits import AdmissionMiddleware, BodyLimitMiddleware, SecurityHeadersMiddleware
 from service.metrics import Metrics, MetricsMiddleware
@@ -78,15 +78,6 @@ GRASP_REQUEST_BODY = {
 
 def error_response(status: int, code: str, detail: str, headers: dict | None = None) -> JSONResponse:
     return JSONResponse({"error": code, "detail": detail}, status_code=status, headers=headers)
-
-
-def _validation_message(errors) -> str:
-    parts = []
-    for error in errors:
-        location = ".".join(str(p) for p in error.get("loc", ()) if p not in ("query", "body"))
-        message = error.get("msg", "invalid")
-        parts.append(f"{location}: {message}" if location else message)
-    return "; ".join(parts)
 
 
 # ----------------------------------------------------------------- dependencies
@@ -155,7 +146,7 @@ async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, b
     try:
         parsed = GraspJSONRequest.model_validate(merged)
     except ValidationError as error:
-        raise unprocessable("invalid_parameter", _validation_message(error.errors())) from None
+        raise unprocessable("invalid_parameter", validation_message(error.errors())) from None
     return _base64(parsed.rgb, "rgb"), _base64(parsed.depth, "depth"), parsed
 
 
@@ -271,7 +262,7 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, error: RequestValidationError):
-        return error_response(422, "invalid_parameter", _validation_message(error.errors()))
+        return error_response(422, "invalid_parameter", validation_message(error.errors()))
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, error: StarletteHTTPException):

@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from grasp.constants import CHANNELS, SIZE_MULTIPLE
 from grasp.maps import MAP_NAMES
-from service.errors import ServiceError
+from service.errors import ServiceError, validation_message
 from grasp.imageio import metres_from_units
 from service.pipeline import grasp_response
 from service.runner import GraspRunner, PredictionError
@@ -194,8 +194,7 @@ def _grasp_options(parameters: dict[str, Any]) -> GraspOptions:
     try:
         return GraspOptions.model_validate({**given, "maps": "none"})
     except ValidationError as error:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'parameters'}: {e['msg']}" for e in error.errors())
-        raise ProtocolError(400, f"invalid parameters: {problems}") from None
+        raise ProtocolError(400, f"invalid parameters: {validation_message(error.errors(), 'parameters')}") from None
 
 
 def _run_grasps(request: Request, runner: GraspRunner, inputs: dict[str, np.ndarray],
@@ -253,8 +252,7 @@ def _parse_request(header: bytes) -> InferenceRequest:
     try:
         return InferenceRequest.model_validate_json(header)
     except ValidationError as error:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'body'}: {e['msg']}" for e in error.errors())
-        raise ProtocolError(400, f"invalid inference request: {problems}") from None
+        raise ProtocolError(400, f"invalid inference request: {validation_message(error.errors(), 'body')}") from None
 
 
 def _input_arrays(request: InferenceRequest, binary: memoryview, served: ServedModel, runner: GraspRunner,
