@@ -11,7 +11,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from grasp.camera import CameraModel
-from service.client import as_camera, checked_frames, encoded_frames, grasp_params, with_camera_model
+from service.client import as_camera, checked_frames, grasp_params, raw_frames, with_camera_model
+from service.errors import validation_message
 from service.images import read_header
 from service.pipeline import handle_grasp
 from service.runner import GraspRunner
@@ -24,8 +25,7 @@ def grasp_options(camera: CameraModel | None, roi=None, top_k: int = 1, camera_t
     try:
         return GraspOptions(**grasp_params(camera, roi, top_k, camera_to_base, **params))
     except ValidationError as error:
-        problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'parameters'}: {e['msg']}" for e in error.errors())
-        raise ValueError(problems) from None
+        raise ValueError(validation_message(error.errors(), "parameters")) from None
 
 
 class Detector:
@@ -42,9 +42,7 @@ class Detector:
         if camera is not None:
             header = read_header(rgb, "rgb")
             camera.check_image_size(header.width, header.height)
-        options = grasp_options(camera, roi, top_k, camera_to_base, **params)
-        response = handle_grasp(self.runner, rgb, depth, options, self.settings.max_pixels, self.settings.gripper)
-        return with_camera_model(response, camera, camera_to_base)
+        return self._run(rgb, depth, camera, grasp_options(camera, roi, top_k, camera_to_base, **params), camera_to_base)
 
     def detect(self, rgb: np.ndarray, depth: np.ndarray, camera=None, roi=None, top_k: int = 1, camera_to_base=None,
                **params) -> GraspResponse:
@@ -53,5 +51,13 @@ class Detector:
         camera = as_camera(camera)
         if camera is not None:
             camera.check_image_size(rgb.shape[1], rgb.shape[0])
-        rgb_file, depth_file = encoded_frames(rgb, depth)
-        return self.detect_files(rgb_file, depth_file, camera, roi, top_k, camera_to_base, **params)
+        # The arrays go in as raw frames: encoding them as files only for the pipeline to decode costs
+        # more than the network on every frame of a bag or a ROS topic.
+        rgb_bytes, depth_bytes, raw_params = raw_frames(rgb, depth)
+        options = grasp_options(camera, roi, top_k, camera_to_base, **{**params, **raw_params})
+        return self._run(rgb_bytes, depth_bytes, camera, options, camera_to_base)
+
+    def _run(self, rgb: bytes, depth: bytes, camera: CameraModel | None, options: GraspOptions,
+             camera_to_base) -> GraspResponse:
+        response = handle_grasp(self.runner, rgb, depth, options, self.settings.max_pixels, self.settings.gripper)
+        return with_camera_model(response, camera, camera_to_base)

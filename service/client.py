@@ -24,13 +24,14 @@ import httpx
 import numpy as np
 
 from grasp.camera import CameraModel, Intrinsics, camera_pose_to_base
+from grasp.imageio import encode_image, encode_rgb
 from grasp.rectangle import Grasp
 from grasp.overlay import draw_grasps
 from service.schemas import BasePose, GraspResponse, GraspResult, parse_transform
 
 API_KEY_HEADER = "X-API-Key"
 DEFAULT_TIMEOUT = 30.0
-PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1]  # lossless either way; level 1 is several times quicker
+PNG_FAST = (cv2.IMWRITE_PNG_COMPRESSION, 1)  # lossless either way; level 1 is several times quicker
 
 
 # ----------------------------------------------------------------- errors
@@ -112,17 +113,12 @@ def checked_frames(rgb, depth) -> tuple[np.ndarray, np.ndarray]:
 
 def encoded_frames(rgb: np.ndarray, depth: np.ndarray) -> tuple[bytes, bytes]:
     """PNG of the colour image; 16-bit PNG (uint16 depth) or .npy float32 metres: what POST /grasp decodes."""
-    ok, rgb_png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), PNG_FAST)
-    if not ok:
-        raise ValueError("cv2 could not encode the colour image as PNG")
+    rgb_png = encode_rgb(rgb, ".png", PNG_FAST)
     if depth.dtype == np.uint16:
-        ok, depth_png = cv2.imencode(".png", depth, PNG_FAST)
-        if not ok:
-            raise ValueError("cv2 could not encode the depth as a 16-bit PNG")
-        return rgb_png.tobytes(), depth_png.tobytes()
+        return rgb_png, encode_image(depth, ".png", PNG_FAST)
     buffer = io.BytesIO()
     np.save(buffer, np.ascontiguousarray(depth, dtype=np.float32))
-    return rgb_png.tobytes(), buffer.getvalue()
+    return rgb_png, buffer.getvalue()
 
 
 def raw_frames(rgb: np.ndarray, depth: np.ndarray) -> tuple[bytes, bytes, dict]:
