@@ -6,7 +6,8 @@ import pytest
 
 from grasp.metric import angle_difference
 from grasp.rectangle import Grasp
-from training.data.augment import AugmentConfig, compose, random_affine, random_colour, random_depth_tilt, warp_sample
+from training.data.augment import (AugmentConfig, compose, random_affine, random_colour, random_colour_dropout,
+                                   random_depth_tilt, warp_sample)
 
 
 def _object_scene(h=240, w=320):
@@ -155,3 +156,19 @@ def test_scale_jitter_zooms_in_and_out_within_its_range():
     assert min(scales) < 1.0  # a zoom out: objects smaller than in the source
     with pytest.raises(ValueError, match="scale_jitter"):
         AugmentConfig(scale_jitter=1.0)
+
+
+def test_colour_dropout_greys_out_about_its_share_of_views_and_nothing_else():
+    from grasp.inputs import make_input
+
+    rgb, depth, _, _ = _object_scene()
+    dropped = [not np.array_equal(random_colour_dropout(np.random.default_rng(seed), rgb, 0.3), rgb)
+               for seed in range(400)]
+    assert 0.22 < np.mean(dropped) < 0.38
+    grey = next(random_colour_dropout(np.random.default_rng(s), rgb, 0.3) for s, d in enumerate(dropped) if d)
+    assert grey.dtype == np.uint8 and grey.shape == rgb.shape and np.ptp(grey) == 0
+    x = make_input(grey, depth)
+    assert np.abs(x[1:]).max() < 1e-6 and np.array_equal(x[0], make_input(rgb, depth)[0])  # depth alone remains
+    assert random_colour_dropout(np.random.default_rng(0), rgb, 0.0) is rgb
+    with pytest.raises(ValueError, match="colour_dropout"):
+        AugmentConfig(colour_dropout=1.5)

@@ -47,6 +47,7 @@ class TrainConfig:
     depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
     colour_jitter: float = 0.0  # augmentation: random white balance, exposure, saturation, 1 +- this
     scale_jitter: float = 0.0  # augmentation: the random crop's side times 1 +- this (other object scales)
+    colour_dropout: float = 0.0  # augmentation: probability of a view with flat grey colour (depth only)
     init_weights: str = ""     # start from this checkpoint's weights (fine-tuning); same architecture
     input_size: int = 224
     workers: int = 0
@@ -110,6 +111,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"colour_jitter must be a number in [0, 1), got {cfg.colour_jitter!r}")
     if not isinstance(cfg.scale_jitter, (int, float)) or not 0 <= cfg.scale_jitter < 1:
         raise ValueError(f"scale_jitter must be a number in [0, 1), got {cfg.scale_jitter!r}")
+    if not isinstance(cfg.colour_dropout, (int, float)) or not 0 <= cfg.colour_dropout <= 1:
+        raise ValueError(f"colour_dropout must be a probability in [0, 1], got {cfg.colour_dropout!r}")
     if cfg.init_weights and not Path(cfg.init_weights).is_file():
         raise ValueError(f"init_weights: checkpoint not found: {cfg.init_weights}")
     if cfg.input_size % 32:

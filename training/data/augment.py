@@ -1,6 +1,6 @@
 """Training augmentation (paper 4.5): rotation +-30 deg, a random crop keeping 85 %, horizontal flip p=0.5;
 and, beyond the paper, a random tilt of the depth (``depth_tilt_m``) and a random colour cast
-(``colour_jitter``).
+(``colour_jitter``), and a colour dropout (``colour_dropout``).
 
 Everything is one 2 x 3 affine applied once (``cv2.warpAffine``) to RGB and depth, and through
 ``Grasp.transformed`` to the rectangles, so pixels and labels cannot drift apart.
@@ -16,7 +16,9 @@ camera's ramps reads another's as objects (measured on real Cornell crops: remov
 plane from the input alone raised the shipped model's top-1 from 0.65 to 0.88). The colour cast
 (white balance, exposure, saturation) stands in for cameras and tables that synthetic textures do
 not cover: the network leans on colour far more than on depth (without colour the shipped model's
-top-1 on real Cornell falls to 0.20).
+top-1 on real Cornell falls to 0.20). The colour dropout shows some views with flat grey colour, so
+the network must also find grasps in the depth alone, where synthetic and real scenes agree more
+than in their colours.
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ class AugmentConfig:
     flip_probability: float = 0.5
     depth_tilt_m: float = 0.0       # largest change of the added plane across the view, per axis
     colour_jitter: float = 0.0      # relative range of the random channel gains, exposure and saturation
+    colour_dropout: float = 0.0     # probability that a view's colour is replaced by flat grey (depth only)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_rotation_deg <= 180.0:
@@ -51,6 +54,8 @@ class AugmentConfig:
             raise ValueError(f"depth_tilt_m must be in [0, 1] metres, got {self.depth_tilt_m}")
         if not 0.0 <= self.colour_jitter < 1.0:
             raise ValueError(f"colour_jitter must be in [0, 1), got {self.colour_jitter}")
+        if not 0.0 <= self.colour_dropout <= 1.0:
+            raise ValueError(f"colour_dropout must be in [0, 1], got {self.colour_dropout}")
 
 
 def _homogeneous(affine) -> np.ndarray:
@@ -131,3 +136,12 @@ def random_colour(rng: np.random.Generator, rgb: np.ndarray, strength: float) ->
     grey = out.mean(axis=2, keepdims=True)
     out = grey + np.float32(saturation) * (out - grey)
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def random_colour_dropout(rng: np.random.Generator, rgb: np.ndarray, probability: float) -> np.ndarray:
+    """``rgb`` replaced, with ``probability``, by flat grey of its mean brightness (the network input
+    subtracts each channel's mean, so its colour channels become 0); ``probability = 0``: unchanged,
+    and nothing is drawn, so the other augmentations repeat without it."""
+    if probability <= 0 or rng.random() >= probability:
+        return rgb
+    return np.full_like(rgb, int(round(float(rgb.mean()))))

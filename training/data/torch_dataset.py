@@ -37,7 +37,7 @@ from grasp.constants import CROP_SIZE
 from grasp.inputs import make_input
 from grasp.maps import draw_targets
 from grasp.rectangle import Grasp
-from training.data.augment import AugmentConfig, compose, random_affine, random_colour, random_depth_tilt, warp_sample
+from training.data.augment import AugmentConfig, compose, random_affine, random_colour, random_colour_dropout, random_depth_tilt, warp_sample
 from training.data.base import GraspDataset, check_index
 from training.data.jacquard import resize_affine
 
@@ -123,6 +123,7 @@ class GraspTorchDataset(Dataset):
         if config:
             depth = random_depth_tilt(rng, depth, config.depth_tilt_m)
             rgb = random_colour(rng, rgb, config.colour_jitter)
+            rgb = random_colour_dropout(rng, rgb, config.colour_dropout)
         return View(rgb, depth, grasps, affine, sample.name, sample.object_id)
 
     def view_affine(self, i: int) -> np.ndarray:
