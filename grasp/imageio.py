@@ -37,7 +37,9 @@ TIFF_SIGNATURES = (b"II*\x00", b"MM\x00*")
 NPY_SIGNATURE = b"\x93NUMPY"
 # JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic); they carry the size.
 JPEG_SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+JPEG_PROGRESSIVE_SOF_MARKERS = {0xC2, 0xC6, 0xCA, 0xCE}
 JPEG_SOS, JPEG_EOI = 0xDA, 0xD9
+JPEG_COEFFICIENTS = 64  # per 8 x 8 block; a progressive file's scans refine ranges of them
 JPEG_BLOCK, JPEG_FILL = 8, 128  # libjpeg decodes the blocks a cut scan lacks as flat 128 grey
 PNG_COLOUR_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # colour type -> channels once decoded
 # TIFF tags the checks read, and the values libtiff (through OpenCV) decodes for depth.
@@ -122,10 +124,42 @@ def _jpeg_scan_end(data: bytes, position: int) -> int:
         return position
 
 
+class _Progression:
+    """What a progressive JPEG's scans have coded so far: for each component and coefficient, the
+    lowest bit reached (successive approximation), so a file cut before its last scans is found
+    even when an end-of-image marker is put back (it decodes without error, at lower quality)."""
+
+    NOT_CODED = 255
+
+    def __init__(self, component_ids: bytes):
+        self.low_bit = {c: bytearray([self.NOT_CODED]) * JPEG_COEFFICIENTS for c in component_ids}
+
+    def add_scan(self, header: bytes) -> None:
+        """``header``: the SOS segment after its length (Ns, Ns x (id, tables), Ss, Se, Ah/Al)."""
+        if not header:
+            return
+        count = header[0]
+        if len(header) < 1 + 2 * count + 3:
+            return  # a short header: libjpeg refuses the file itself
+        first, last, approximation = header[1 + 2 * count:4 + 2 * count]
+        low = approximation & 0x0F
+        for component in header[1:1 + 2 * count:2]:
+            bits = self.low_bit.get(component)
+            if bits is None:
+                continue
+            for k in range(first, min(last, JPEG_COEFFICIENTS - 1) + 1):
+                bits[k] = min(bits[k], low)
+
+    @property
+    def complete(self) -> bool:
+        return all(not any(bits) for bits in self.low_bit.values())
+
+
 def _jpeg_header(data: bytes, what: str) -> Header:
     """The frame header, after walking every marker to the end of the image: the scans are counted
-    and whether the file reaches its end-of-image marker is noted."""
-    frame, scans, position = None, 0, 2
+    and whether the file reaches its end-of-image marker (and, progressive, codes every coefficient
+    to its last bit) is noted."""
+    frame, progression, scans, position = None, None, 0, 2
     while position + 2 <= len(data):
         if data[position] != 0xFF:  # stray bytes between segments: libjpeg skips them, and so does this
             found = data.find(b"\xff", position)
@@ -145,13 +179,16 @@ def _jpeg_header(data: bytes, what: str) -> Header:
         (length,) = struct.unpack(">H", data[position + 2:position + 4])
         if length < 2:
             raise _malformed("undecodable_image", f"{what}: JPEG with a malformed marker segment")
+        segment = data[position + 4:position + 2 + length]
         if marker in JPEG_SOF_MARKERS:
             if frame is not None:
                 raise _malformed("undecodable_image", f"{what}: JPEG with two frame headers")
-            if position + 10 > len(data):
+            if len(segment) < 6:
                 break
-            precision, height, width, components = struct.unpack(">BHHB", data[position + 4:position + 10])
+            precision, height, width, components = struct.unpack(">BHHB", segment[:6])
             frame = Header("jpeg", width, height, components, precision)
+            if marker in JPEG_PROGRESSIVE_SOF_MARKERS:
+                progression = _Progression(segment[6:6 + 3 * components:3])
         if marker == JPEG_SOS:
             if frame is None:
                 raise _malformed("undecodable_image", f"{what}: JPEG scan data before any frame header")
@@ -159,6 +196,8 @@ def _jpeg_header(data: bytes, what: str) -> Header:
             if scans > JPEG_MAX_SCANS:
                 raise _invalid("too_many_scans", f"{what}: JPEG with more than {JPEG_MAX_SCANS} scans (a normal "
                                                  "progressive file has about 10)")
+            if progression is not None:
+                progression.add_scan(segment)
             position = _jpeg_scan_end(data, position + 2 + length)
             continue
         position += 2 + length
@@ -166,7 +205,8 @@ def _jpeg_header(data: bytes, what: str) -> Header:
         position = len(data)
     if frame is None:
         raise _malformed("undecodable_image", f"{what}: JPEG without a readable frame header (truncated?)")
-    complete = scans > 0 and position + 2 <= len(data) and data[position + 1] == JPEG_EOI
+    complete = (scans > 0 and position + 2 <= len(data) and data[position + 1] == JPEG_EOI
+                and (progression is None or progression.complete))
     return Header("jpeg", frame.width, frame.height, frame.channels, frame.bit_depth, complete=complete)
 
 
@@ -269,7 +309,8 @@ def _check_complete(data: bytes, header: Header, what: str) -> None:
     if header.format == "png" and PNG_END not in data[-32:]:
         raise _malformed("truncated_image", f"{what}: PNG ends before its IEND chunk (truncated)")
     if not header.complete:
-        raise _malformed("truncated_image", f"{what}: JPEG ends before its end-of-image marker (truncated)")
+        raise _malformed("truncated_image", f"{what}: JPEG ends before the image does (no end-of-image marker, or "
+                                            "progressive scans missing): truncated")
 
 
 def _imdecode(data: bytes, what: str) -> np.ndarray:

@@ -165,6 +165,19 @@ def test_truncated_jpeg_is_refused():
         assert (error.reason, error.code) == ("malformed", "truncated_image")
 
 
+def test_progressive_jpeg_cut_before_its_last_scan_is_refused_with_the_end_marker_put_back():
+    data = jpeg_file(320, 240, progressive=True)
+    scans = [i for i in range(len(data) - 1) if data[i:i + 2] == b"\xff\xda"]
+    assert len(scans) >= 5
+    # Cut in each scan but the last (header or data), then an end marker: libjpeg would decode
+    # each without error, the missing refinements as zeros.
+    for start, end in zip(scans, scans[1:]):
+        for cut in (start + 4, (start + end) // 2):
+            error = refused(decode_rgb, data[:cut] + b"\xff\xd9")
+            assert (error.reason, error.code) == ("malformed", "truncated_image"), cut
+    assert decode_rgb(data).shape == (240, 320, 3)
+
+
 def test_png_wider_than_the_decoder_says_why():
     error = refused(decode_rgb, png_file(MAX_SIDE + 1, 1))
     assert error.code == "too_many_pixels" and f"decoder's limit of {MAX_SIDE}" in error.detail

@@ -203,6 +203,9 @@ CORPUS = {
                        "truncated_image"),
     "truncated JPEG with its end marker": ({MULTIPART: {"rgb": jpeg_file(WIDTH, HEIGHT)[:3000] + b"\xff\xd9",
                                                         "depth": GOOD_DEPTH}}, 400, "truncated_image"),
+    "truncated progressive JPEG with its end marker": ({MULTIPART: {
+        "rgb": jpeg_file(WIDTH, HEIGHT, progressive=True)[:3000] + b"\xff\xd9", "depth": GOOD_DEPTH}}, 400,
+        "truncated_image"),
     "PNG 2,000,000 pixels wide": ({MULTIPART: {"rgb": png_file(2_000_000, 1), "depth": GOOD_DEPTH}}, 413,
                                   "too_many_pixels"),
     "JSON integer of 5000 digits": ({"content": b'{"rgb": "", "depth": "", "top_k": ' + b"7" * 5000 + b"}",
