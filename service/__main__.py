@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import ctypes
+import resource
 import sys
 
 from hypercorn.asyncio import serve
@@ -47,6 +48,20 @@ def _return_freed_memory() -> None:
     libc.mallopt(m_mmap_threshold, 1 << 20)
 
 
+def _raise_open_file_limit() -> None:
+    """Every connection holds a file descriptor, and containers often start with a soft limit of
+    1024 (hard limits are far higher): a client opening idle connections faster than the keep-alive
+    timeout closes them would use those up, and then nothing is accepted, /health included. The soft
+    limit is raised to the hard one, as Go's runtime and nginx's worker_rlimit_nofile do."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    ceiling = hard if hard != resource.RLIM_INFINITY else 1 << 20  # the kernel's default nr_open
+    if soft != resource.RLIM_INFINITY and soft < ceiling:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (ceiling, hard))
+        except (ValueError, OSError):  # a ceiling the kernel refuses: keep what the process was given
+            pass
+
+
 def _ignore_cancelled(loop: asyncio.AbstractEventLoop, context: dict) -> None:
     # Connections still open when the graceful timeout ends are cancelled: expected, not an error.
     if not isinstance(context.get("exception"), asyncio.CancelledError):
@@ -75,6 +90,7 @@ def main() -> int:
         print(f"error: cannot load the model {settings.model_path}: {error}".rstrip(), file=sys.stderr)
         return 2
     _return_freed_memory()
+    _raise_open_file_limit()
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
     asyncio.run(_serve(create_app(settings, runner), server_config(settings)))
     print(SHUTDOWN_MESSAGE, file=sys.stderr, flush=True)

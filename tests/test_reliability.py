@@ -15,6 +15,8 @@ import base64
 import io
 import json
 import os
+import re
+import resource
 import signal
 import socket
 import struct
@@ -454,6 +456,34 @@ def test_many_idle_connections_do_not_stop_health_and_are_all_closed(strict_serv
     assert httpx.get(strict_server.url + "/health", timeout=5).status_code == 200
     closed = [_read_until_closed(connection)[1] for connection in idle]
     assert max(closed) < CONNECTION_TIMEOUT + 3, f"the last idle connection closed after {max(closed):.1f} s"
+
+
+def test_idle_connections_beyond_a_low_inherited_file_limit_do_not_stop_health(model, tmp_path):
+    # Started with a soft limit of 256 open files (containers often give 1024): the server raises
+    # it to the hard limit, so 600 idle connections still leave /health answering.
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != resource.RLIM_INFINITY and hard < 2000:
+        pytest.skip(f"the hard limit of open files here is {hard}")
+    resource.setrlimit(resource.RLIMIT_NOFILE, (256, hard))
+    try:
+        server = ServerProcess(model.path, tmp_path / "server.log", env={"CFFGN_KEEP_ALIVE_TIMEOUT": "30"})
+        server.start()
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    try:
+        server.wait_ready()
+        limits = Path(f"/proc/{server.pid}/limits").read_text()
+        assert re.search(r"Max open files\s+(\d+)", limits).group(1) == str(hard if hard != resource.RLIM_INFINITY
+                                                                           else 1 << 20)
+        idle = [_connect(server) for _ in range(600)]
+        try:
+            time.sleep(0.5)  # every connection accepted by now
+            assert httpx.get(server.url + "/health", timeout=5).status_code == 200
+        finally:
+            for connection in idle:
+                connection.close()
+    finally:
+        server.stop()
 
 
 def test_requests_beyond_the_admission_capacity_get_503_with_retry_after(strict_server):
