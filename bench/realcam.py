@@ -213,7 +213,8 @@ def main(argv=None) -> int:
                         help="Cornell images with cpos rectangles ('' to skip)")
     parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
                         help="contact sheet PNG to write")
-    parser.add_argument("--sheet-size", choices=SIZES, default="auto", help="which size the sheet shows")
+    parser.add_argument("--sheet-size", choices=SIZES, default="fixed",
+                        help="which size the sheet shows (default: fixed, the figure the model card quotes)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (0 = one per core)")
     args = parser.parse_args(argv)
 
