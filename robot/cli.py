@@ -2,7 +2,9 @@
 
 `cffgn predict` prints what POST /grasp answers (with --json, the same JSON), for one RGB-D pair or
 for every pair in a folder: a colour file `<name>rgb.<png|jpg>` pairs with `<name>depth.<png|tiff|npy>`
-beside it (`rgb.png` + `depth.tiff`, `0001-rgb.png` + `0001-depth.png`, in any subfolder).
+beside it (`rgb.png` + `depth.tiff`, `0001-rgb.png` + `0001-depth.png`, in any subfolder), and
+`<name>camera.<yaml|yml|json>` beside them, where present, is that frame's camera (the camera
+options apply to the frames without one).
 Exit status: 0 done, 1 a frame was rejected, 2 bad arguments or files.
 """
 from __future__ import annotations
@@ -17,6 +19,7 @@ from grasp.camera import CameraModel, Intrinsics
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEPTH_SUFFIXES = (".png", ".tiff", ".tif", ".npy")
+CAMERA_SUFFIXES = (".yaml", ".yml", ".json")
 
 
 class UsageError(Exception):
@@ -40,6 +43,19 @@ def frame_pairs(folder: Path) -> list[tuple[Path, Path]]:
         raise UsageError(f"no frame pairs in {folder}: expected <name>rgb.png (or .jpg) beside "
                          "<name>depth.png, .tiff or .npy")
     return pairs
+
+
+def frame_camera(rgb: Path, default: CameraModel | None) -> CameraModel | None:
+    """The camera of a folder's frame: ``<name>camera.<yaml|yml|json>`` beside ``<name>rgb.<ext>``, else ``default``."""
+    prefix = rgb.stem[:-3]
+    for suffix in CAMERA_SUFFIXES:
+        path = rgb.with_name(prefix + "camera" + suffix)
+        if path.is_file():
+            try:
+                return CameraModel.from_file(path)
+            except ValueError as error:
+                raise UsageError(f"{path}: {error}") from None
+    return default
 
 
 def camera_of(args) -> CameraModel | None:
@@ -107,7 +123,8 @@ def predict(args) -> int:
     failed = 0
     for rgb, depth in pairs:
         try:
-            response = detector.detect_files(rgb.read_bytes(), depth.read_bytes(), camera, args.roi, args.top_k,
+            frame = camera if folder is None else frame_camera(rgb, camera)
+            response = detector.detect_files(rgb.read_bytes(), depth.read_bytes(), frame, args.roi, args.top_k,
                                              args.camera_to_base, **params)
         except ValueError as error:  # the parameters: the same for every frame
             raise UsageError(str(error)) from None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -94,6 +95,27 @@ def test_a_folder_of_frame_pairs_gives_one_json_line_and_one_overlay_each(sample
     assert drawn == ["0001-overlay.png", "ucn-000000/overlay.png", f"{FRAME}/overlay.png"]
     original = cv2.imread(str(folder / "0001-rgb.png"))
     assert (cv2.imread(str(tmp_path / "drawn" / "0001-overlay.png")) != original).any()
+
+
+def test_a_frame_s_own_camera_file_beside_it_wins_over_the_camera_options(sample_data, tmp_path, capsys):
+    folder = tmp_path / "frames"
+    for name in ("ucn-000000", FRAME):
+        shutil.copytree(sample_data / "realcam" / name, folder / name)
+    own = {"k": [500.0, 0, 300.0, 0, 500.0, 200.0, 0, 0, 1], "width": 640, "height": 480}
+    (folder / FRAME / "camera.json").write_text(json.dumps(own))
+    options = ["--fx", 612.9, "--fy", 613.2, "--cx", 322.5, "--cy", 248.2]
+    code, out, err = run(capsys, "predict", folder, *options, "--json")
+    assert code == 0, err
+    by_frame = {Path(line["rgb"]).parent.name: line["result"]["grasps"][0] for line in map(json.loads, out.splitlines())}
+    mine, other = by_frame[FRAME], by_frame["ucn-000000"]
+    assert mine["camera"]["position"] == pytest.approx(
+        CameraModel.from_mapping(own).point(mine["x"], mine["y"], mine["camera"]["depth"]), abs=1e-9)
+    assert other["camera"]["position"] == pytest.approx(
+        CameraModel(Intrinsics(612.9, 613.2, 322.5, 248.2)).point(other["x"], other["y"], other["camera"]["depth"]),
+        abs=1e-9)
+    (folder / FRAME / "camera.json").write_text("{not json")
+    code, _, err = run(capsys, "predict", folder, "--json")
+    assert code == 2 and "camera.json" in err and "Traceback" not in err
 
 
 def test_text_output(frame, capsys):
