@@ -172,3 +172,37 @@ def test_colour_dropout_greys_out_about_its_share_of_views_and_nothing_else():
     assert random_colour_dropout(np.random.default_rng(0), rgb, 0.0) is rgb
     with pytest.raises(ValueError, match="colour_dropout"):
         AugmentConfig(colour_dropout=1.5)
+
+
+def test_random_windows_land_anywhere_and_keep_the_grasps_inside_them():
+    from training.data.base import Sample
+    from training.data.torch_dataset import GraspTorchDataset
+
+    rgb, depth, _, grasps = _object_scene(h=480, w=640)
+
+    class One:
+        names, object_ids = ["a"], [None]
+
+        def __len__(self):
+            return 1
+
+        def __getitem__(self, i):
+            return Sample(rgb, depth, grasps, "a", None)
+
+    no_turns = dict(max_rotation_deg=0.0, crop_fraction=1.0, flip_probability=0.0)
+    windows = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(random_window=1.0, **no_turns))
+    centred = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(**no_turns))
+    lefts, emptied = set(), 0
+    for epoch in range(40):
+        windows.set_epoch(epoch)
+        view = windows.view(0)
+        left, top = -view.affine[0, 2], -view.affine[1, 2]
+        assert 0 <= left <= 640 - 128 and 0 <= top <= 480 - 128
+        lefts.add(round(left))
+        inside = [g for g in grasps if left - 0.5 <= g.x < left + 127.5 and top - 0.5 <= g.y < top + 127.5]
+        assert len(view.grasps) == len(inside)
+        emptied += not view.grasps
+    assert len(lefts) > 20 and emptied > 10  # spread over the image; most windows hold no grasp
+    assert np.array_equal(centred.view(0).affine, windows.view(0, augmented=False).affine)  # tests: on the grasps
+    with pytest.raises(ValueError, match="random_window"):
+        AugmentConfig(random_window=-0.1)

@@ -1,6 +1,7 @@
 """Training augmentation (paper 4.5): rotation +-30 deg, a random crop keeping 85 %, horizontal flip p=0.5;
 and, beyond the paper, a random tilt of the depth (``depth_tilt_m``) and a random colour cast
-(``colour_jitter``), and a colour dropout (``colour_dropout``).
+(``colour_jitter``), a colour dropout (``colour_dropout``) and windows anywhere in the image
+(``random_window``).
 
 Everything is one 2 x 3 affine applied once (``cv2.warpAffine``) to RGB and depth, and through
 ``Grasp.transformed`` to the rectangles, so pixels and labels cannot drift apart.
@@ -18,7 +19,10 @@ plane from the input alone raised the shipped model's top-1 from 0.65 to 0.88). 
 not cover: the network leans on colour far more than on depth (without colour the shipped model's
 top-1 on real Cornell falls to 0.20). The colour dropout shows some views with flat grey colour, so
 the network must also find grasps in the depth alone, where synthetic and real scenes agree more
-than in their colours.
+than in their colours. A view centred on the grasps never shows the image's periphery (table and
+board edges, the floor beyond them), where a robot's camera, which the service runs over the whole
+frame, puts strong peaks; ``random_window`` shows some views elsewhere, with the grasps they hold
+(often none), so those places are learnt as places without grasps.
 """
 from __future__ import annotations
 
@@ -40,6 +44,7 @@ class AugmentConfig:
     depth_tilt_m: float = 0.0       # largest change of the added plane across the view, per axis
     colour_jitter: float = 0.0      # relative range of the random channel gains, exposure and saturation
     colour_dropout: float = 0.0     # probability that a view's colour is replaced by flat grey (depth only)
+    random_window: float = 0.0      # probability that a view is a window anywhere in the image, not on the grasps
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_rotation_deg <= 180.0:
@@ -56,6 +61,8 @@ class AugmentConfig:
             raise ValueError(f"colour_jitter must be in [0, 1), got {self.colour_jitter}")
         if not 0.0 <= self.colour_dropout <= 1.0:
             raise ValueError(f"colour_dropout must be in [0, 1], got {self.colour_dropout}")
+        if not 0.0 <= self.random_window <= 1.0:
+            raise ValueError(f"random_window must be in [0, 1], got {self.random_window}")
 
 
 def _homogeneous(affine) -> np.ndarray:

@@ -71,6 +71,15 @@ def grasp_crop_affine(grasps: Sequence[Grasp], image_shape, size: int) -> np.nda
     return np.array([[1.0, 0.0, -left], [0.0, 1.0, -top]])
 
 
+def random_window_affine(rng: np.random.Generator, image_shape, size: int) -> np.ndarray:
+    """Translation putting a ``size`` window at a uniformly random place inside the image (centred
+    where the image is smaller)."""
+    h, w = int(image_shape[0]), int(image_shape[1])
+    left = int(rng.integers(0, w - size + 1)) if w >= size else -((size - w) // 2)
+    top = int(rng.integers(0, h - size + 1)) if h >= size else -((size - h) // 2)
+    return np.array([[1.0, 0.0, -left], [0.0, 1.0, -top]])
+
+
 class GraspTorchDataset(Dataset):
     """See the module docstring."""
 
@@ -103,8 +112,11 @@ class GraspTorchDataset(Dataset):
         """Index in the wrapped dataset of item ``i``."""
         return self.indices[check_index(i, len(self))]
 
-    def _base_affine(self, grasps, image_shape) -> np.ndarray:
+    def _base_affine(self, grasps, image_shape, window_rng: np.random.Generator | None = None) -> np.ndarray:
+        """``window_rng``: a window drawn uniformly over the image instead of on the grasps."""
         if self.crop == "grasps":
+            if window_rng is not None:
+                return random_window_affine(window_rng, image_shape, self.size)
             return grasp_crop_affine(grasps, image_shape, self.size)
         return resize_affine(image_shape, (self.size, self.size))
 
@@ -112,10 +124,15 @@ class GraspTorchDataset(Dataset):
         """Item ``i`` as a view; ``augmented`` defaults to whether this dataset augments."""
         source = self.source_index(i)
         sample = self.dataset[source]
-        affine = self._base_affine(sample.grasps, sample.depth.shape)
         if augmented is None:
             augmented = self.augment is not None
         config = (self.augment or AugmentConfig()) if augmented else None
+        window_rng = None
+        if config and config.random_window > 0:
+            # A stream of its own, so the other augmentations repeat with or without windows.
+            drawn = np.random.default_rng([self.seed, self.epoch, source, 1])
+            window_rng = drawn if drawn.random() < config.random_window else None
+        affine = self._base_affine(sample.grasps, sample.depth.shape, window_rng)
         if config:
             rng = np.random.default_rng([self.seed, self.epoch, source])
             affine = compose(affine, random_affine(rng, (self.size, self.size), config))
