@@ -165,18 +165,6 @@ def _resized(image: np.ndarray, shape: tuple[int, int], interpolation: int) -> n
     return cv2.resize(image, (shape[1], shape[0]), interpolation=interpolation)
 
 
-ARENA_MAX_PIXELS = 640 * 640  # network inputs (batch x height x width) run with the memory arena
-
-
-def _session(content: bytes, threads: int, arena: bool) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    options.enable_cpu_mem_arena = arena
-    return ort.InferenceSession(content, sess_options=options, providers=["CPUExecutionProvider"])
-
-
 class GraspRunner:
     """Owns the onnxruntime session; ``predict`` is safe to call from many threads at once."""
 
@@ -184,12 +172,15 @@ class GraspRunner:
         path = Path(model_path)
         if not path.is_file():
             raise FileNotFoundError(f"model file not found: {path} (set CFFGN_MODEL to an exported .onnx file)")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # No memory arena: it keeps the largest inference's buffers (about 450 MB at size 2048) for
+        # good, per thread; without it they are freed after each run, at no cost at the usual sizes.
+        options.enable_cpu_mem_arena = False
         content = path.read_bytes()
-        # onnxruntime's memory arena keeps the buffers of the largest run for good (about 450 MB at
-        # size 2048, per thread): inputs up to ARENA_MAX_PIXELS run with it (buffers reused, about
-        # 10 % faster at 224 x 224), larger ones on a second session without it, freed after each run.
-        self.session = _session(content, threads, arena=True)
-        self.large_input_session = _session(content, threads, arena=False)
+        self.session = ort.InferenceSession(content, sess_options=options, providers=["CPUExecutionProvider"])
         self.input_name = self.session.get_inputs()[0].name
         # A model exported with a fixed height and width can only serve inputs of that size.
         dims = self.session.get_inputs()[0].shape
@@ -221,9 +212,7 @@ class GraspRunner:
 
     def run_batch(self, batch: np.ndarray) -> dict[str, np.ndarray]:
         """The raw outputs (``N x 1 x H x W`` each, by their names in ``MAP_NAMES``) for an ``N x 4 x H x W`` batch."""
-        pixels = batch.shape[0] * batch.shape[2] * batch.shape[3]
-        session = self.session if pixels <= ARENA_MAX_PIXELS else self.large_input_session
-        outputs = session.run(self.output_names, {self.input_name: batch})
+        outputs = self.session.run(self.output_names, {self.input_name: batch})
         return dict(zip(MAP_NAMES, outputs))
 
     def infer(self, tensor: np.ndarray) -> GraspMaps:

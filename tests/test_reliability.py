@@ -551,11 +551,6 @@ def test_peak_memory_at_the_defaults_stays_under_the_kubernetes_limit(model, tmp
 
         async def burst():
             async with httpx.AsyncClient(timeout=300) as client:
-                # First the memory arena of the smaller inputs filled on both workers (kept for good).
-                arena_sized = {"size": 640, "roi": f"0,0,{side},{side}", "maps": "none"}
-                filled = await asyncio.gather(*(client.post(server.url + "/grasp", files=heavy, params=arena_sized)
-                                                for _ in range(2)))
-                assert [r.status_code for r in filled] == [200, 200]
                 work = [client.post(server.url + "/grasp", files=heavy, params=params) for _ in range(2)]
                 work += [client.post(server.url + "/grasp", content=near_limit,
                                      headers={"content-type": "application/json"}) for _ in range(4)]

@@ -54,10 +54,9 @@ spec:
                   name: cffgn-api-key
                   key: key
                   optional: true
-          # Memory for the settings above (docs/service.md, "Memory"): about 130 MiB at rest, 60 MiB
-          # of onnxruntime arena per worker, up to 560 MiB per worker (a 4096 x 4096 image at size
-          # 2048) and 90 MiB per admitted request (a 32 MB body): 130 + 2 x 60 + 2 x 560 + 6 x 90 =
-          # 1910 MiB at most. More workers or queue: raise it.
+          # Memory for the settings above (docs/service.md, "Memory"): about 130 MiB at rest, up to
+          # 560 MiB per worker (a 4096 x 4096 image at size 2048) and 90 MiB per admitted request
+          # (a 32 MB body): 130 + 2 x 560 + 6 x 90 = 1790 MiB at most. More workers or queue: raise it.
           resources:
             requests:
               cpu: "1"
