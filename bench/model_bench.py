@@ -50,7 +50,9 @@ def _result(arch: str, runtime: str, threads: int, single: list[float], batched:
 
 
 def bench_onnx(model: ModelFile, threads: int, config: ModelBenchConfig) -> dict:
-    session = GraspRunner(model.path, threads).session
+    # The arena on: each model at its fastest (the service turns it off to bound memory; for cffgn
+    # that costs nothing measurable, for the references' large maps about half their speed).
+    session = GraspRunner(model.path, threads, memory_arena=True).session
     name = session.get_inputs()[0].name
     one, many = _inputs(config)
     label = f"{model.arch} ort {threads}t"

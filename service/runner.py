@@ -168,7 +168,7 @@ def _resized(image: np.ndarray, shape: tuple[int, int], interpolation: int) -> n
 class GraspRunner:
     """Owns the onnxruntime session; ``predict`` is safe to call from many threads at once."""
 
-    def __init__(self, model_path: Path | str, threads: int = 0):
+    def __init__(self, model_path: Path | str, threads: int = 0, memory_arena: bool = False):
         path = Path(model_path)
         if not path.is_file():
             raise FileNotFoundError(f"model file not found: {path} (set CFFGN_MODEL to an exported .onnx file)")
@@ -177,8 +177,9 @@ class GraspRunner:
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         # No memory arena: it keeps the largest inference's buffers (about 450 MB at size 2048) for
-        # good, per thread; without it they are freed after each run, at no cost at the usual sizes.
-        options.enable_cpu_mem_arena = False
+        # good, per thread; without it they are freed after each run, which costs this small network
+        # nothing measurable at 224 x 224 (6.49 ms either way; GG-CNN's large maps: 59 against 33 ms).
+        options.enable_cpu_mem_arena = memory_arena
         content = path.read_bytes()
         self.session = ort.InferenceSession(content, sess_options=options, providers=["CPUExecutionProvider"])
         self.input_name = self.session.get_inputs()[0].name
