@@ -7,7 +7,7 @@ import pytest
 from grasp.metric import angle_difference
 from grasp.rectangle import Grasp
 from training.data.augment import (AugmentConfig, compose, random_affine, random_colour, random_colour_dropout,
-                                   random_depth_tilt, warp_sample)
+                                   random_colour_patches, random_depth_tilt, warp_sample)
 
 
 def _object_scene(h=240, w=320):
@@ -206,3 +206,15 @@ def test_random_windows_land_anywhere_and_keep_the_grasps_inside_them():
     assert np.array_equal(centred.view(0).affine, windows.view(0, augmented=False).affine)  # tests: on the grasps
     with pytest.raises(ValueError, match="random_window"):
         AugmentConfig(random_window=-0.1)
+
+
+def test_colour_patches_paint_flat_shapes_on_the_colour_alone():
+    rgb, depth, _, _ = _object_scene()
+    painted = [random_colour_patches(np.random.default_rng(seed), rgb, 0.5) for seed in range(200)]
+    changed = [p for p in painted if not np.array_equal(p, rgb)]
+    assert 70 < len(changed) < 130 and rgb.max() == 200  # about half; the input is left as it was
+    fractions = [float((p != rgb).any(axis=2).mean()) for p in changed]
+    assert 0.005 < min(fractions) and max(fractions) < 0.9  # shapes, not the whole view
+    assert random_colour_patches(np.random.default_rng(0), rgb, 0.0) is rgb
+    with pytest.raises(ValueError, match="colour_patches"):
+        AugmentConfig(colour_patches=2.0)

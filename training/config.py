@@ -49,6 +49,7 @@ class TrainConfig:
     scale_jitter: float = 0.0  # augmentation: the random crop's side times 1 +- this (other object scales)
     colour_dropout: float = 0.0  # augmentation: probability of a view with flat grey colour (depth only)
     random_window: float = 0.0  # augmentation: probability of a view anywhere in the image, not on the grasps
+    colour_patches: float = 0.0  # augmentation: probability of flat-coloured shapes painted on the colour only
     init_weights: str = ""     # start from this checkpoint's weights (fine-tuning); same architecture
     input_size: int = 224
     workers: int = 0
@@ -116,6 +117,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"colour_dropout must be a probability in [0, 1], got {cfg.colour_dropout!r}")
     if not isinstance(cfg.random_window, (int, float)) or not 0 <= cfg.random_window <= 1:
         raise ValueError(f"random_window must be a probability in [0, 1], got {cfg.random_window!r}")
+    if not isinstance(cfg.colour_patches, (int, float)) or not 0 <= cfg.colour_patches <= 1:
+        raise ValueError(f"colour_patches must be a probability in [0, 1], got {cfg.colour_patches!r}")
     if cfg.init_weights and not Path(cfg.init_weights).is_file():
         raise ValueError(f"init_weights: checkpoint not found: {cfg.init_weights}")
     if cfg.input_size % 32:

@@ -71,7 +71,8 @@ def build_split_datasets(cfg: TrainConfig) -> tuple[GraspConcat, GraspConcat, li
     train_parts, val_parts, info = [], [], []
     augment = AugmentConfig(depth_tilt_m=cfg.depth_tilt_m, colour_jitter=cfg.colour_jitter,
                             scale_jitter=cfg.scale_jitter, colour_dropout=cfg.colour_dropout,
-                            random_window=cfg.random_window) if cfg.augment else False
+                            random_window=cfg.random_window,
+                            colour_patches=cfg.colour_patches) if cfg.augment else False
     for k, src in enumerate(cfg.data):
         source = open_source(src.kind, src.root, src.options)
         if cfg.split == "none":

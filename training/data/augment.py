@@ -22,7 +22,10 @@ the network must also find grasps in the depth alone, where synthetic and real s
 than in their colours. A view centred on the grasps never shows the image's periphery (table and
 board edges, the floor beyond them), where a robot's camera, which the service runs over the whole
 frame, puts strong peaks; ``random_window`` shows some views elsewhere, with the grasps they hold
-(often none), so those places are learnt as places without grasps.
+(often none), so those places are learnt as places without grasps. ``colour_patches`` paints
+flat-coloured shapes on the colour image alone, the depth and the grasps unchanged: real tables
+have colour edges with no step in the depth (a board's edge level with the clutter beside it),
+where the network put its peaks.
 """
 from __future__ import annotations
 
@@ -45,6 +48,7 @@ class AugmentConfig:
     colour_jitter: float = 0.0      # relative range of the random channel gains, exposure and saturation
     colour_dropout: float = 0.0     # probability that a view's colour is replaced by flat grey (depth only)
     random_window: float = 0.0      # probability that a view is a window anywhere in the image, not on the grasps
+    colour_patches: float = 0.0     # probability that flat-coloured shapes are painted on a view's colour only
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_rotation_deg <= 180.0:
@@ -63,6 +67,8 @@ class AugmentConfig:
             raise ValueError(f"colour_dropout must be in [0, 1], got {self.colour_dropout}")
         if not 0.0 <= self.random_window <= 1.0:
             raise ValueError(f"random_window must be in [0, 1], got {self.random_window}")
+        if not 0.0 <= self.colour_patches <= 1.0:
+            raise ValueError(f"colour_patches must be in [0, 1], got {self.colour_patches}")
 
 
 def _homogeneous(affine) -> np.ndarray:
@@ -152,3 +158,21 @@ def random_colour_dropout(rng: np.random.Generator, rgb: np.ndarray, probability
     if probability <= 0 or rng.random() >= probability:
         return rgb
     return np.full_like(rgb, int(round(float(rgb.mean()))))
+
+
+PATCHES_MAX = 4
+
+
+def random_colour_patches(rng: np.random.Generator, rgb: np.ndarray, probability: float) -> np.ndarray:
+    """``rgb`` with, at ``probability``, 1 to ``PATCHES_MAX`` rotated rectangles of random flat colours
+    (each side 10-50 % of the view's) painted on it; ``probability = 0``: unchanged, nothing drawn."""
+    if probability <= 0 or rng.random() >= probability:
+        return rgb
+    h, w = rgb.shape[:2]
+    out = rgb.copy()
+    for _ in range(int(rng.integers(1, PATCHES_MAX + 1))):
+        centre = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
+        sides = (float(rng.uniform(0.1, 0.5) * w), float(rng.uniform(0.1, 0.5) * h))
+        corners = cv2.boxPoints((centre, sides, float(rng.uniform(0, 180)))).astype(np.int32)
+        cv2.fillConvexPoly(out, corners, tuple(int(c) for c in rng.integers(0, 256, 3)))
+    return out

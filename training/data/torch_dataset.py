@@ -37,7 +37,8 @@ from grasp.constants import CROP_SIZE
 from grasp.inputs import make_input
 from grasp.maps import draw_targets
 from grasp.rectangle import Grasp
-from training.data.augment import AugmentConfig, compose, random_affine, random_colour, random_colour_dropout, random_depth_tilt, warp_sample
+from training.data.augment import (AugmentConfig, compose, random_affine, random_colour, random_colour_dropout,
+                                   random_colour_patches, random_depth_tilt, warp_sample)
 from training.data.base import GraspDataset, check_index
 from training.data.jacquard import resize_affine
 
@@ -141,6 +142,7 @@ class GraspTorchDataset(Dataset):
             depth = random_depth_tilt(rng, depth, config.depth_tilt_m)
             rgb = random_colour(rng, rgb, config.colour_jitter)
             rgb = random_colour_dropout(rng, rgb, config.colour_dropout)
+            rgb = random_colour_patches(rng, rgb, config.colour_patches)
         return View(rgb, depth, grasps, affine, sample.name, sample.object_id)
 
     def view_affine(self, i: int) -> np.ndarray:
