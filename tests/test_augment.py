@@ -8,6 +8,8 @@ from grasp.metric import angle_difference
 from grasp.rectangle import Grasp
 from training.data.augment import (AugmentConfig, compose, random_affine, random_colour, random_colour_dropout,
                                    random_colour_patches, random_depth_tilt, warp_sample)
+from training.data.base import Sample
+from training.data.torch_dataset import GraspTorchDataset
 
 
 def _object_scene(h=240, w=320):
@@ -106,23 +108,26 @@ def test_depth_tilt_adds_a_plane_within_the_bound_and_keeps_holes():
     assert random_depth_tilt(np.random.default_rng(0), depth, 0.0) is depth
 
 
+class _OneSample:
+    """A dataset of one sample, for ``GraspTorchDataset``."""
+
+    names, object_ids = ["a"], [None]
+
+    def __init__(self, rgb, depth, grasps):
+        self.sample = Sample(rgb, depth, grasps, "a", None)
+
+    def __len__(self):
+        return 1
+
+    def __getitem__(self, i):
+        return self.sample
+
+
 def test_depth_tilt_is_only_a_training_augmentation():
-    from training.data.torch_dataset import GraspTorchDataset
-
     rgb, depth, _, grasps = _object_scene()
-
-    class One:
-        names, object_ids = ["a"], [None]
-
-        def __len__(self):
-            return 1
-
-        def __getitem__(self, i):
-            from training.data.base import Sample
-            return Sample(rgb, depth, grasps, "a", None)
-
-    tilted = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(depth_tilt_m=0.4), seed=3)
-    plain = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(), seed=3)
+    one = _OneSample(rgb, depth, grasps)
+    tilted = GraspTorchDataset(one, crop="grasps", size=128, augment=AugmentConfig(depth_tilt_m=0.4), seed=3)
+    plain = GraspTorchDataset(one, crop="grasps", size=128, augment=AugmentConfig(), seed=3)
     a, b = tilted.view(0).depth, plain.view(0).depth
     assert a.shape == b.shape and not np.allclose(a, b)  # same geometry, tilted depth
     assert np.array_equal(tilted.view(0, augmented=False).depth, plain.view(0, augmented=False).depth)
@@ -175,23 +180,11 @@ def test_colour_dropout_greys_out_about_its_share_of_views_and_nothing_else():
 
 
 def test_random_windows_land_anywhere_and_keep_the_grasps_inside_them():
-    from training.data.base import Sample
-    from training.data.torch_dataset import GraspTorchDataset
-
     rgb, depth, _, grasps = _object_scene(h=480, w=640)
-
-    class One:
-        names, object_ids = ["a"], [None]
-
-        def __len__(self):
-            return 1
-
-        def __getitem__(self, i):
-            return Sample(rgb, depth, grasps, "a", None)
-
+    one = _OneSample(rgb, depth, grasps)
     no_turns = dict(max_rotation_deg=0.0, crop_fraction=1.0, flip_probability=0.0)
-    windows = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(random_window=1.0, **no_turns))
-    centred = GraspTorchDataset(One(), crop="grasps", size=128, augment=AugmentConfig(**no_turns))
+    windows = GraspTorchDataset(one, crop="grasps", size=128, augment=AugmentConfig(random_window=1.0, **no_turns))
+    centred = GraspTorchDataset(one, crop="grasps", size=128, augment=AugmentConfig(**no_turns))
     lefts, emptied = set(), 0
     for epoch in range(40):
         windows.set_epoch(epoch)
@@ -218,3 +211,5 @@ def test_colour_patches_paint_flat_shapes_on_the_colour_alone():
     assert random_colour_patches(np.random.default_rng(0), rgb, 0.0) is rgb
     with pytest.raises(ValueError, match="colour_patches"):
         AugmentConfig(colour_patches=2.0)
+    with pytest.raises(ValueError, match="colour_patches must be a number"):
+        AugmentConfig(colour_patches="0.5")

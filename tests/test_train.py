@@ -165,6 +165,17 @@ def test_off_grasp_weight_outside_0_1_is_refused():
         validate(config_from_dict({"off_grasp_weight": 2, "data": [{"kind": "cornell", "root": "x"}]}))
 
 
+
+@pytest.mark.parametrize("bad, message", [({"depth_tilt_m": 2}, "depth_tilt_m must be in"),
+                                          ({"colour_dropout": 1.5}, "colour_dropout must be in"),
+                                          ({"colour_patches": "0.5"}, "colour_patches must be a number")])
+def test_augmentations_out_of_range_are_refused_with_the_config(bad, message):
+    from training.config import config_from_dict, validate
+
+    with pytest.raises(ValueError, match=message):
+        validate(config_from_dict({**bad, "data": [{"kind": "cornell", "root": "x"}]}))
+
+
 def test_init_weights_starts_from_a_checkpoint_and_refuses_another_architecture(scenes, tmp_path, capsys):
     first = tmp_path / "first"
     assert train_main(_overrides(scenes, first, "epochs=1")) == 0

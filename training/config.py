@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from training.data.augment import AugmentConfig
+
 
 @dataclass
 class DataSource:
@@ -61,6 +63,12 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def augment_config(self) -> AugmentConfig:
+        """The augmentations beyond the paper's, as the datasets take them (ValueError if out of range)."""
+        return AugmentConfig(depth_tilt_m=self.depth_tilt_m, colour_jitter=self.colour_jitter,
+                             scale_jitter=self.scale_jitter, colour_dropout=self.colour_dropout,
+                             random_window=self.random_window, colour_patches=self.colour_patches)
+
 
 SPLITS = ("image", "object", "none")
 LOSSES = ("smooth_l1", "mse")
@@ -107,18 +115,7 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"val_fraction must be in (0, 1), got {cfg.val_fraction}")
     if not isinstance(cfg.off_grasp_weight, (int, float)) or not 0 <= cfg.off_grasp_weight <= 1:
         raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
-    if not isinstance(cfg.depth_tilt_m, (int, float)) or not 0 <= cfg.depth_tilt_m <= 1:
-        raise ValueError(f"depth_tilt_m must be a number of metres in [0, 1], got {cfg.depth_tilt_m!r}")
-    if not isinstance(cfg.colour_jitter, (int, float)) or not 0 <= cfg.colour_jitter < 1:
-        raise ValueError(f"colour_jitter must be a number in [0, 1), got {cfg.colour_jitter!r}")
-    if not isinstance(cfg.scale_jitter, (int, float)) or not 0 <= cfg.scale_jitter < 1:
-        raise ValueError(f"scale_jitter must be a number in [0, 1), got {cfg.scale_jitter!r}")
-    if not isinstance(cfg.colour_dropout, (int, float)) or not 0 <= cfg.colour_dropout <= 1:
-        raise ValueError(f"colour_dropout must be a probability in [0, 1], got {cfg.colour_dropout!r}")
-    if not isinstance(cfg.random_window, (int, float)) or not 0 <= cfg.random_window <= 1:
-        raise ValueError(f"random_window must be a probability in [0, 1], got {cfg.random_window!r}")
-    if not isinstance(cfg.colour_patches, (int, float)) or not 0 <= cfg.colour_patches <= 1:
-        raise ValueError(f"colour_patches must be a probability in [0, 1], got {cfg.colour_patches!r}")
+    cfg.augment_config()  # its own checks, one place for the augmentations' ranges
     if cfg.init_weights and not Path(cfg.init_weights).is_file():
         raise ValueError(f"init_weights: checkpoint not found: {cfg.init_weights}")
     if cfg.input_size % 32:

@@ -69,10 +69,7 @@ def _torch_view(source, kind: str, indices: Sequence[int], size: int, augment: b
 def build_split_datasets(cfg: TrainConfig) -> tuple[GraspConcat, GraspConcat, list[str]]:
     """Training and validation sets over every source, and a line per source describing its split."""
     train_parts, val_parts, info = [], [], []
-    augment = AugmentConfig(depth_tilt_m=cfg.depth_tilt_m, colour_jitter=cfg.colour_jitter,
-                            scale_jitter=cfg.scale_jitter, colour_dropout=cfg.colour_dropout,
-                            random_window=cfg.random_window,
-                            colour_patches=cfg.colour_patches) if cfg.augment else False
+    augment = cfg.augment_config() if cfg.augment else False
     for k, src in enumerate(cfg.data):
         source = open_source(src.kind, src.root, src.options)
         if cfg.split == "none":

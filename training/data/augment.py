@@ -29,6 +29,7 @@ where the network put its peaks.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -51,6 +52,10 @@ class AugmentConfig:
     colour_patches: float = 0.0     # probability that flat-coloured shapes are painted on a view's colour only
 
     def __post_init__(self) -> None:
+        for item in dataclasses.fields(self):  # a TOML string or bool would pass the ranges below
+            value = getattr(self, item.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{item.name} must be a number, got {value!r}")
         if not 0.0 <= self.max_rotation_deg <= 180.0:
             raise ValueError(f"max_rotation_deg must be in [0, 180], got {self.max_rotation_deg}")
         if not 0.0 < self.crop_fraction <= 1.0:
