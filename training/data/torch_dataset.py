@@ -55,15 +55,9 @@ class View:
     object_id: str | None
 
 
-def grasp_crop_affine(grasps: Sequence[Grasp], image_shape, size: int) -> np.ndarray:
-    """Translation putting a ``size`` window centred on the grasps' mean centre, kept inside the image."""
+def window_affine(cx: float, cy: float, image_shape, size: int) -> np.ndarray:
+    """Translation putting a ``size`` window centred on (``cx``, ``cy``), kept inside the image."""
     h, w = int(image_shape[0]), int(image_shape[1])
-    valid = [g for g in grasps if g.is_valid]
-    if valid:
-        cx = float(np.mean([g.x for g in valid]))
-        cy = float(np.mean([g.y for g in valid]))
-    else:
-        cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
     left = int(round(cx - size / 2.0))
     top = int(round(cy - size / 2.0))
     # Inside the image where it is large enough; centred on it where it is smaller.
@@ -72,13 +66,20 @@ def grasp_crop_affine(grasps: Sequence[Grasp], image_shape, size: int) -> np.nda
     return np.array([[1.0, 0.0, -left], [0.0, 1.0, -top]])
 
 
+def grasp_crop_affine(grasps: Sequence[Grasp], image_shape, size: int) -> np.ndarray:
+    """The ``size`` window centred on the grasps' mean centre (the image's centre without grasps)."""
+    valid = [g for g in grasps if g.is_valid]
+    if valid:
+        return window_affine(float(np.mean([g.x for g in valid])), float(np.mean([g.y for g in valid])),
+                             image_shape, size)
+    return window_affine((image_shape[1] - 1) / 2.0, (image_shape[0] - 1) / 2.0, image_shape, size)
+
+
 def random_window_affine(rng: np.random.Generator, image_shape, size: int) -> np.ndarray:
-    """Translation putting a ``size`` window at a uniformly random place inside the image (centred
-    where the image is smaller)."""
+    """The ``size`` window at a uniformly random place inside the image."""
     h, w = int(image_shape[0]), int(image_shape[1])
-    left = int(rng.integers(0, w - size + 1)) if w >= size else -((size - w) // 2)
-    top = int(rng.integers(0, h - size + 1)) if h >= size else -((size - h) // 2)
-    return np.array([[1.0, 0.0, -left], [0.0, 1.0, -top]])
+    left, top = (int(rng.integers(0, max(side - size, 0) + 1)) for side in (w, h))
+    return window_affine(left + size / 2.0, top + size / 2.0, image_shape, size)
 
 
 class GraspTorchDataset(Dataset):
