@@ -179,10 +179,10 @@ def _jpeg_header(data: bytes, what: str) -> Header:
         (length,) = struct.unpack(">H", data[position + 2:position + 4])
         if length < 2:
             raise _malformed("undecodable_image", f"{what}: JPEG with a malformed marker segment")
-        segment = data[position + 4:position + 2 + length]
         if marker in JPEG_SOF_MARKERS:
             if frame is not None:
                 raise _malformed("undecodable_image", f"{what}: JPEG with two frame headers")
+            segment = data[position + 4:position + 2 + length]  # only the few segments read are copied
             if len(segment) < 6:
                 break
             precision, height, width, components = struct.unpack(">BHHB", segment[:6])
@@ -197,7 +197,7 @@ def _jpeg_header(data: bytes, what: str) -> Header:
                 raise _invalid("too_many_scans", f"{what}: JPEG with more than {JPEG_MAX_SCANS} scans (a normal "
                                                  "progressive file has about 10)")
             if progression is not None:
-                progression.add_scan(segment)
+                progression.add_scan(data[position + 4:position + 2 + length])
             position = _jpeg_scan_end(data, position + 2 + length)
             continue
         position += 2 + length
