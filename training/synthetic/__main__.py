@@ -42,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end-margin", type=float, default=0.0, metavar="FRACTION",
                    help="no label within this fraction of an elongated part's length from its ends, "
                         "as annotators grasp (default 0: labels anywhere)")
+    p.add_argument("--coloured-tables", type=float, default=0.0, metavar="SHARE",
+                   help="share of scenes whose table is one saturated colour, like a coloured foam board (default 0)")
+    p.add_argument("--level-surround", type=float, default=0.0, metavar="SHARE",
+                   help="share of scenes with a smaller table and clutter of many colours level with it beyond "
+                        "its edge: an edge in the colour alone (default 0: a floor well below the table)")
     p.add_argument("--contact-sheet", metavar="PATH", help="also write a PNG of the first scenes beside their grasps")
     p.add_argument("--workers", type=_positive_int, default=max(1, min(8, os.cpu_count() or 1)),
                    help="processes (default: the CPU count, at most 8); output does not depend on it")
@@ -61,7 +66,8 @@ def main(argv=None) -> int:
         with tqdm(total=args.n, unit="scene", desc="scenes") as bar:
             summary = generate_dataset(args.out, args.n, args.seed, args.format, args.objects_min, args.objects_max,
                                        args.workers, args.contact_sheet, progress=bar.update,
-                                       end_margin=args.end_margin)
+                                       end_margin=args.end_margin, coloured_tables=args.coloured_tables,
+                                       level_surround=args.level_surround)
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 1

@@ -16,7 +16,8 @@ from training.synthetic.grasps import GripperSpec, antipodal_grasps
 from training.synthetic.objects import ObjectSpec, sample_object
 from training.synthetic.render import Camera, Grid, fill_convex, normals_from_points, raymarch
 from training.synthetic.sensor import camera_rgb, sensor_depth
-from training.synthetic.textures import floor_texture, object_albedo, table_texture, value_noise
+from training.synthetic.textures import (COLOURED_TABLE, clutter_texture, floor_texture, object_albedo, table_texture,
+                                         value_noise)
 
 STYLES = ("cornell", "jacquard")
 # Cornell's labels leave a wide margin around the object (a 10 px pen gets a 25-28 px opening);
@@ -27,6 +28,7 @@ GRIPPERS = {
 }
 _MIN_GRASP_HEIGHT = 0.004  # metres; thinner parts are not grasped from above
 _FAR = 4.0  # metres; rays that meet nothing (above the horizon) read as holes
+_BACKDROP_STREAM = 1 << 20  # spawn key of the backdrops' own generator (beyond any child a caller spawns)
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,8 @@ class SceneConfig:
     objects_max: int = 4
     single_object_prob: float = 0.5  # Cornell shows one object; keep many such scenes
     range_depth_prob: float = 0.5    # Cornell's d.tiff holds Euclidean range, a RealSense z-depth
+    coloured_table_prob: float = 0.0  # a table of one saturated colour (coloured foam boards, mats)
+    level_surround_prob: float = 0.0  # beyond the table's edge, clutter of many colours level with it
     gripper: GripperSpec | None = None  # None: the style's own (see GRIPPERS)
 
     def __post_init__(self) -> None:
@@ -49,6 +53,10 @@ class SceneConfig:
             object.__setattr__(self, "gripper", GRIPPERS[self.style])
         if self.objects_max > 12:
             raise ValueError(f"objects_max must be at most 12, got {self.objects_max}")
+        for name in ("coloured_table_prob", "level_surround_prob"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
 
     @property
     def size(self) -> tuple[int, int]:
@@ -80,22 +88,38 @@ def generate_scene(config: SceneConfig, seed) -> Scene:
     redrawn from the same generator, so the result still depends on the seed alone.
     """
     rng = np.random.default_rng(seed)
+    # The backdrop options draw from their own stream: with them on, the camera, the objects and
+    # their grasps are those of the same seed without them.
+    seq = rng.bit_generator.seed_seq
+    backdrop_rng = np.random.default_rng(np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, _BACKDROP_STREAM),
+                                                                pool_size=seq.pool_size))
     for _ in range(_ATTEMPTS):
-        scene = _render_scene(rng, config)
+        scene = _render_scene(rng, config, backdrop_rng)
         if scene.grasps:
             return scene
     return scene
 
 
-def _render_scene(rng: np.random.Generator, config: SceneConfig) -> Scene:
+@dataclass(frozen=True)
+class _Backdrop:
+    """The optional backgrounds of a scene, and the generator that draws them."""
+
+    rng: np.random.Generator
+    coloured_table: bool = False
+    level_surround: bool = False
+
+
+def _render_scene(rng: np.random.Generator, config: SceneConfig, backdrop_rng: np.random.Generator) -> Scene:
     """One draw, in the order it consumes ``rng``: camera, objects, background, shading, depth, grasps."""
+    backdrop = _Backdrop(backdrop_rng, bool(backdrop_rng.random() < config.coloured_table_prob),
+                         bool(backdrop_rng.random() < config.level_surround_prob))
     width, height = config.size
     camera = _sample_camera(rng, config.style, width, height)
     dirs = camera.ray_directions()
     footprint = float(np.linalg.norm(camera.centre - _target(camera))) / camera.fx  # metres per pixel at the objects
     tabletop = _build_tabletop(rng, config, camera, footprint)
-    view = _trace_view(rng, camera, dirs, tabletop)
-    rgb, colour, highlight = _shade(rng, camera, dirs, tabletop, view, footprint)
+    view = _trace_view(rng, camera, dirs, tabletop, backdrop)
+    rgb, colour, highlight = _shade(rng, camera, dirs, tabletop, view, footprint, backdrop)
     depth = _sense_depth(rng, config, camera, view, colour, highlight)
     grasps, grasp_labels = _grasps(rng, config, camera, tabletop.grid, tabletop.heights, tabletop.parts, view.labels,
                                    depth.perfect, depth.table)
@@ -138,7 +162,7 @@ class _View:
 
     t: np.ndarray            # distance along the ray to the first surface
     t_background: np.ndarray
-    surface: np.ndarray      # background surface ids (table 0, floor 1, board 2)
+    surface: np.ndarray      # background surface ids (table 0, floor 1, board 2, level clutter 3)
     tex_uv: tuple[np.ndarray, np.ndarray]
     labels: np.ndarray       # uint8 object label per pixel, 0 = background
     box: tuple[slice, slice]  # the image box of the grid: objects and their shadows fall inside it
@@ -214,12 +238,12 @@ def _build_tabletop(rng, config: SceneConfig, camera: Camera, footprint: float) 
     return _Tabletop(target, grid, heights, owner, albedo, shine_of, parts_of, kept)
 
 
-def _trace_view(rng, camera: Camera, dirs, tabletop: _Tabletop) -> _View:
+def _trace_view(rng, camera: Camera, dirs, tabletop: _Tabletop, backdrop: _Backdrop) -> _View:
     """Intersect every ray with the background surfaces and the objects' height field."""
     grid, heights, owner = tabletop.grid, tabletop.heights, tabletop.owner
     height, width = dirs.shape[:2]
     top = tabletop.top
-    t_bg, surface, tex_uv = _background(rng, camera, dirs, tabletop.target)
+    t_bg, surface, tex_uv = _background(rng, camera, dirs, tabletop.target, backdrop)
     t_obj = np.full(t_bg.shape, np.inf)
     cand = np.zeros((height, width), np.uint8)
     occ_i, occ_j = np.nonzero(heights > 0)
@@ -260,7 +284,7 @@ def _trace_view(rng, camera: Camera, dirs, tabletop: _Tabletop) -> _View:
     return _View(t, t_bg, surface, tex_uv, labels, box, points, gib, gjb)
 
 
-def _shade(rng, camera: Camera, dirs, tabletop: _Tabletop, view: _View, footprint: float):
+def _shade(rng, camera: Camera, dirs, tabletop: _Tabletop, view: _View, footprint: float, backdrop: _Backdrop):
     """Lambert shading with soft shadows and a specular highlight on the objects, through the camera:
     ``(rgb, albedo per pixel, highlight per pixel)``."""
     height, width = view.labels.shape
@@ -269,7 +293,7 @@ def _shade(rng, camera: Camera, dirs, tabletop: _Tabletop, view: _View, footprin
     ambient, strength = np.float32(rng.uniform(0.25, 0.6)), np.float32(rng.uniform(0.4, 0.9))
     # Background surfaces are flat: their Lambert term is one number per surface.
     lambert = np.where(view.surface == 2, max(-light[1], 0.0), light[2]).astype(np.float32)
-    colour = _background_albedo(rng, view.surface, view.tex_uv, camera, footprint)
+    colour = _background_albedo(rng, view.surface, view.tex_uv, camera, footprint, backdrop)
     spec = np.zeros((height, width), np.float32)
     shade_at = np.zeros((height, width), np.float32)
     shadow = _shadow_map(tabletop.heights, tabletop.grid.res, light)
@@ -345,8 +369,12 @@ def _place_objects(rng, config: SceneConfig, size_scale: float):
     return specs, poses
 
 
-def _background(rng, camera: Camera, dirs, target):
+def _background(rng, camera: Camera, dirs, target, backdrop: _Backdrop):
     """z-depth of the table, the floor beyond it and an optional back board; surface ids 0/1/2.
+
+    With ``backdrop.level_surround`` the table is smaller (its edge in view) and what lies beyond it is level
+    with it (surface id 3, clutter in colour): an edge in the colour alone, as where a board lies
+    on a bench beside other things, where the usual floor puts a step in the depth.
 
     Also returns texture coordinates (metres, relative to the target): the table and the floor
     in their plane, the board in its own.
@@ -362,10 +390,14 @@ def _background(rng, camera: Camera, dirs, target):
     c, sn = np.float32(math.cos(rot)), np.float32(math.sin(rot))
     qx, qy = c * px + sn * py, c * py - sn * px
     left, right, near, far = u(0.3, 1.2), u(0.3, 1.2), u(0.25, 1.0), u(0.5, 2.0)
+    drop = u(0.3, 0.8)
+    if backdrop.level_surround:  # a smaller table, its edge in view, and beyond it a drop of 0-1 cm
+        left, right, near, far = (v * backdrop.rng.uniform(0.3, 0.7) for v in (left, right, near, far))
+        drop = backdrop.rng.uniform(0.0, 0.01)
     on_table = (qx > -left) & (qx < right) & (qy > -near) & (qy < far) & (dz < 0)
-    t_floor = (np.float32(-u(0.3, 0.8)) - cz) / down
+    t_floor = (np.float32(-drop) - cz) / down
     t = np.where(on_table, t_table, t_floor)
-    surface = np.where(on_table, 0, 1).astype(np.uint8)
+    surface = np.where(on_table, 0, 3 if backdrop.level_surround else 1).astype(np.uint8)
     if rng.random() < 0.35:  # a white board standing behind the table (Cornell has one)
         y_board = np.float32(target[1] + u(0.25, 0.9))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -380,20 +412,26 @@ def _background(rng, camera: Camera, dirs, target):
     return t, surface, (tex_u, tex_v)
 
 
-def _background_albedo(rng, surface, tex_uv, camera: Camera, footprint):
-    """Per-pixel colour of table, floor and board."""
+def _background_albedo(rng, surface, tex_uv, camera: Camera, footprint, backdrop: _Backdrop):
+    """Per-pixel colour of table, floor, board and level clutter."""
     h, w = surface.shape
     cell = max(2.5 * footprint, 1e-3)
     span = 2.4
     n = int(min(span / cell, 448))
     cell = span / n
     table, _ = table_texture(rng, n, cell)
+    if backdrop.coloured_table:
+        table, _ = table_texture(backdrop.rng, n, cell, COLOURED_TABLE)
     floor = floor_texture(rng, max(n // 4, 64), 4 * cell)
     mx32 = ((tex_uv[0] + np.float32(span / 2)) / np.float32(cell)).astype(np.float32)
     my32 = ((tex_uv[1] + np.float32(span / 2)) / np.float32(cell)).astype(np.float32)
     out = cv2.remap(table, mx32, my32, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
     floor_img = cv2.remap(floor, mx32 / 4, my32 / 4, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
     out = np.where((surface == 1)[..., None], floor_img, out)
+    if (surface == 3).any():
+        clutter = clutter_texture(backdrop.rng, max(n // 4, 64), 4 * cell)
+        clutter_img = cv2.remap(clutter, mx32 / 4, my32 / 4, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT101)
+        out = np.where((surface == 3)[..., None], clutter_img, out)
     if (surface == 2).any():
         board = np.clip(rng.uniform(0.8, 1.0) * (1 + 0.03 * value_noise(rng, (h, w), 40.0)), 0, 1)
         out = np.where((surface == 2)[..., None], board[..., None] * np.ones(3, np.float32), out)

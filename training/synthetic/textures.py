@@ -1,4 +1,4 @@
-"""Procedural colours: table tops, the floor beyond the table, and object surfaces (RGB in [0, 1])."""
+"""Procedural colours: table tops, the floor or clutter beyond the table, and object surfaces (RGB in [0, 1])."""
 from __future__ import annotations
 
 import colorsys
@@ -9,6 +9,9 @@ import numpy as np
 TABLE_KINDS = ("foam", "wood", "concrete", "checker", "fabric", "paper")
 # Cornell's white foam board is the most common; Jacquard's grey concrete next.
 TABLE_WEIGHTS = np.array([0.38, 0.14, 0.22, 0.06, 0.10, 0.10])
+# Not drawn with those weights, only asked for (SceneConfig.coloured_table_prob): one saturated
+# colour, like the fluorescent foam boards and coloured mats of robot benches.
+COLOURED_TABLE = "coloured"
 
 
 def value_noise(rng: np.random.Generator, shape: tuple[int, int], feature: float, octaves: int = 3) -> np.ndarray:
@@ -81,6 +84,10 @@ def table_texture(rng: np.random.Generator, size: int, cell: float, kind: str | 
         yy, xx = np.mgrid[:size, :size]
         t = (((xx // square) + (yy // square)) % 2).astype(np.float32)[..., None]
         tex = a * (1 - t) + b * t
+    elif kind == COLOURED_TABLE:
+        base = np.array(colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.5, 1.0), rng.uniform(0.6, 1.0)), np.float32)
+        shade = 0.04 * value_noise(rng, shape, px(0.3)) + 0.01 * value_noise(rng, shape, px(0.01))
+        tex = _scuffs(rng, base[None, None, :] * (1 + shade[..., None]), cell)
     elif kind == "fabric":
         base = random_colour(rng, "object") * 0.6 + 0.25
         weave = 0.08 * value_noise(rng, shape, px(0.002), 1) + 0.05 * value_noise(rng, shape, px(0.1))
@@ -113,6 +120,15 @@ def floor_texture(rng: np.random.Generator, size: int, cell: float) -> np.ndarra
     base = np.array(colorsys.hsv_to_rgb(rng.uniform(0.0, 0.15), rng.uniform(0.05, 0.35), rng.uniform(0.2, 0.6)))
     noise = 0.15 * value_noise(rng, (size, size), max(0.004 / cell, 1.0), 2) + 0.1 * value_noise(rng, (size, size), max(0.2 / cell, 1.0))
     return np.clip(base[None, None, :] * (1 + noise[..., None]), 0, 1).astype(np.float32)
+
+
+def clutter_texture(rng: np.random.Generator, size: int, cell: float) -> np.ndarray:
+    """Things of many colours seen from above (boxes, cables, tools): ``size x size x 3`` patches of
+    flat colour, 3-15 cm across, ``cell`` metres per texel."""
+    k = int(rng.integers(4, 10))
+    fields = np.stack([value_noise(rng, (size, size), max(rng.uniform(0.03, 0.15) / cell, 1.0), 2) for _ in range(k)])
+    colours = np.stack([random_colour(rng) for _ in range(k)])
+    return colours[fields.argmax(axis=0)].astype(np.float32)
 
 
 def object_albedo(rng: np.random.Generator, xl: np.ndarray, yl: np.ndarray, scale: float) -> np.ndarray:
