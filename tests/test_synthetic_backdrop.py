@@ -27,7 +27,8 @@ def test_level_surround_is_level_with_the_table_and_never_the_floor():
         rng = np.random.default_rng(i)
         camera = _sample_camera(rng, "cornell", 640, 480)
         dirs = camera.ray_directions()
-        t, surface, _ = _background(rng, camera, dirs, _target(camera), _Backdrop(np.random.default_rng(i), False, True))
+        level = _Backdrop(np.random.default_rng(i), coloured_table=False, level_surround=True)
+        t, surface, _ = _background(rng, camera, dirs, _target(camera), level)
         assert not (surface == 1).any()
         beyond = (surface == 3) & (t < 4.0)
         assert beyond.mean() > 0.02  # the smaller table's edge is in view

@@ -91,8 +91,9 @@ def generate_scene(config: SceneConfig, seed) -> Scene:
     # The backdrop options draw from their own stream: with them on, the camera, the objects and
     # their grasps are those of the same seed without them.
     seq = rng.bit_generator.seed_seq
-    backdrop_rng = np.random.default_rng(np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, _BACKDROP_STREAM),
-                                                                pool_size=seq.pool_size))
+    backdrop_seq = np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, _BACKDROP_STREAM),
+                                          pool_size=seq.pool_size)
+    backdrop_rng = np.random.default_rng(backdrop_seq)
     for _ in range(_ATTEMPTS):
         scene = _render_scene(rng, config, backdrop_rng)
         if scene.grasps:
@@ -372,9 +373,9 @@ def _place_objects(rng, config: SceneConfig, size_scale: float):
 def _background(rng, camera: Camera, dirs, target, backdrop: _Backdrop):
     """z-depth of the table, the floor beyond it and an optional back board; surface ids 0/1/2.
 
-    With ``backdrop.level_surround`` the table is smaller (its edge in view) and what lies beyond it is level
-    with it (surface id 3, clutter in colour): an edge in the colour alone, as where a board lies
-    on a bench beside other things, where the usual floor puts a step in the depth.
+    With ``backdrop.level_surround`` the table is smaller (its edge in view) and what lies beyond
+    it is level with it (surface id 3, clutter in colour): an edge in the colour alone, as where a
+    board lies on a bench beside other things, where the usual floor puts a step in the depth.
 
     Also returns texture coordinates (metres, relative to the target): the table and the floor
     in their plane, the board in its own.
