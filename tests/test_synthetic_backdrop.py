@@ -37,14 +37,18 @@ def test_level_surround_is_level_with_the_table_and_never_the_floor():
 
 
 def test_the_default_floor_lies_well_below_the_table():
-    rng = np.random.default_rng(3)
-    camera = _sample_camera(rng, "cornell", 640, 480)
-    dirs = camera.ray_directions()
-    t, surface, _ = _background(rng, camera, dirs, _target(camera), _Backdrop(np.random.default_rng(3)))
-    assert not (surface == 3).any()
-    floor = (surface == 1) & (t < 4.0)
-    if floor.any():
-        assert (camera.centre[2] + t[floor] * dirs[..., 2][floor]).max() <= -0.3 + 1e-4
+    seen = 0
+    for i in range(8):
+        rng = np.random.default_rng(i)
+        camera = _sample_camera(rng, "cornell", 640, 480)
+        dirs = camera.ray_directions()
+        t, surface, _ = _background(rng, camera, dirs, _target(camera), _Backdrop(np.random.default_rng(i)))
+        assert not (surface == 3).any()
+        floor = (surface == 1) & (t < 4.0)
+        seen += bool(floor.any())
+        if floor.any():
+            assert (camera.centre[2] + t[floor] * dirs[..., 2][floor]).max() <= -0.3 + 1e-4
+    assert seen >= 4  # the floor is in view in most of these scenes: the bound above was checked
 
 
 def _background_saturation(scene) -> float:

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from training.checkpoint import load_checkpoint
-from training.config import load_config
+from training.config import config_from_dict, load_config, validate
 from training.evaluate import main as evaluate_main
 from training.synthetic import generate_dataset
 from training.train import main as train_main
@@ -159,19 +159,14 @@ def test_off_grasp_weight_moves_the_angle_and_width_loss_between_all_pixels_and_
 
 
 def test_off_grasp_weight_outside_0_1_is_refused():
-    from training.config import config_from_dict, validate
-
     with pytest.raises(ValueError, match="off_grasp_weight must be a number in \\[0, 1\\]"):
         validate(config_from_dict({"off_grasp_weight": 2, "data": [{"kind": "cornell", "root": "x"}]}))
-
 
 
 @pytest.mark.parametrize("bad, message", [({"depth_tilt_m": 2}, "depth_tilt_m must be in"),
                                           ({"colour_dropout": 1.5}, "colour_dropout must be in"),
                                           ({"colour_patches": "0.5"}, "colour_patches must be a number")])
 def test_augmentations_out_of_range_are_refused_with_the_config(bad, message):
-    from training.config import config_from_dict, validate
-
     with pytest.raises(ValueError, match=message):
         validate(config_from_dict({**bad, "data": [{"kind": "cornell", "root": "x"}]}))
 

@@ -420,7 +420,7 @@ def _background_albedo(rng, surface, tex_uv, camera: Camera, footprint, backdrop
     span = 2.4
     n = int(min(span / cell, 448))
     cell = span / n
-    table, _ = table_texture(rng, n, cell)
+    table, _ = table_texture(rng, n, cell)  # drawn even when replaced: the scene's own stream stays the same
     if backdrop.coloured_table:
         table, _ = table_texture(backdrop.rng, n, cell, COLOURED_TABLE)
     floor = floor_texture(rng, max(n // 4, 64), 4 * cell)
