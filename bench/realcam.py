@@ -38,6 +38,7 @@ from grasp.constants import CROP_SIZE
 from grasp.imageio import read_depth
 from grasp.metric import grasp_success
 from grasp.rectangle import Grasp
+from grasp.rotations import ROTATION_CHOICES
 from grasp.overlay import draw_grasps
 from service.pipeline import CHECK_CANDIDATES, predict_checked
 from service.runner import GraspRunner
@@ -97,11 +98,11 @@ def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
                    and checks.fingers_clear is True)
 
 
-def frame_options(frame: Frame, size: str, checks: bool) -> GraspOptions:
+def frame_options(frame: Frame, size: str, checks: bool, rotations: int = 1) -> GraspOptions:
     height, width = frame.depth.shape
     k = frame.intrinsics
     return GraspOptions(roi=f"0,0,{width},{height}", size="auto" if size == "auto" else -(-max(width, height) // 32) * 32,
-                        top_k=1, maps="none", checks=checks, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
+                        top_k=1, maps="none", checks=checks, rotations=rotations, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
 
 
 def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: Gripper) -> tuple[Grasp | None, int]:
@@ -109,14 +110,14 @@ def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: G
     return (result.grasps[0][0] if result.grasps else None), result.size
 
 
-def candidates_passing(runner: GraspRunner, frame: Frame, size: str, gripper: Gripper) -> int:
+def candidates_passing(runner: GraspRunner, frame: Frame, size: str, gripper: Gripper, rotations: int = 1) -> int:
     """How many of the checked candidates pass every check (0: the checks can only fall back on Q)."""
-    options = frame_options(frame, size, True).model_copy(update={"top_k": CHECK_CANDIDATES})
+    options = frame_options(frame, size, True, rotations).model_copy(update={"top_k": CHECK_CANDIDATES})
     result = predict_checked(runner, frame.rgb, frame.depth, options, gripper)
     return sum(checks.passed for _, checks in result.grasps)
 
 
-def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper) -> tuple[dict, dict]:
+def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper, rotations: int = 1) -> tuple[dict, dict]:
     """``{(size, checks): [(grasp, verdict, network size) per frame]}`` and
     ``{size: [candidates passing every check, per frame]}``."""
     results, passing = {}, {}
@@ -124,10 +125,10 @@ def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper) -> t
         for checks in (False, True):
             rows = []
             for frame in frames:
-                grasp, used = top_grasp(runner, frame.rgb, frame.depth, frame_options(frame, size, checks), gripper)
+                grasp, used = top_grasp(runner, frame.rgb, frame.depth, frame_options(frame, size, checks, rotations), gripper)
                 rows.append((grasp, judge(grasp, frame, gripper), used))
             results[size, checks] = rows
-        passing[size] = [candidates_passing(runner, frame, size, gripper) for frame in frames]
+        passing[size] = [candidates_passing(runner, frame, size, gripper, rotations) for frame in frames]
     return results, passing
 
 
@@ -139,7 +140,7 @@ def cornell_roi(grasps, shape) -> str:
     return f"{int(-affine[0, 2])},{int(-affine[1, 2])},{CROP_SIZE},{CROP_SIZE}"
 
 
-def run_cornell(runner: GraspRunner, root: Path, gripper: Gripper) -> dict[bool, list[bool]]:
+def run_cornell(runner: GraspRunner, root: Path, gripper: Gripper, rotations: int = 1) -> dict[bool, list[bool]]:
     """``{checks: [top-1 success per image]}``."""
     from training.data.cornell import CornellDataset  # reads files only, no torch
 
@@ -149,7 +150,7 @@ def run_cornell(runner: GraspRunner, root: Path, gripper: Gripper) -> dict[bool,
         sample = dataset[i]
         roi = cornell_roi(sample.grasps, sample.depth.shape)
         for checks in (False, True):
-            options = GraspOptions(roi=roi, size=CROP_SIZE, top_k=1, maps="none", checks=checks)
+            options = GraspOptions(roi=roi, size=CROP_SIZE, top_k=1, maps="none", checks=checks, rotations=rotations)
             grasp, _ = top_grasp(runner, sample.rgb, sample.depth, options, gripper)
             results[checks].append(grasp_success(grasp, sample.grasps))
     return results
@@ -216,21 +217,23 @@ def main(argv=None) -> int:
     parser.add_argument("--sheet-size", choices=SIZES, default="fixed",
                         help="which size the sheet shows (default: fixed, the figure the model card quotes)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (0 = one per core)")
+    parser.add_argument("--rotations", type=int, choices=ROTATION_CHOICES, default=1,
+                        help="average the maps over this many quarter turns of the input (POST /grasp's rotations)")
     args = parser.parse_args(argv)
 
     runner = GraspRunner(args.model, threads=args.threads)
     runner.warm_up()
     gripper = Gripper()
     frames = read_frames(args.root)
-    realcam, passing = run_realcam(runner, frames, gripper)
-    print(f"## Real camera frames ({len(frames)}, {args.root}), model {args.model}\n")
+    realcam, passing = run_realcam(runner, frames, gripper, args.rotations)
+    print(f"## Real camera frames ({len(frames)}, {args.root}), model {args.model}, rotations {args.rotations}\n")
     print(realcam_table(realcam, passing))
     args.sheet.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_size), cv2.COLOR_RGB2BGR))
     print(f"\ncontact sheet: {args.sheet}")
     if args.cornell:
         print(f"\n## Cornell ({args.cornell}), top-1 rectangle metric\n")
-        print(cornell_table(run_cornell(runner, Path(args.cornell), gripper)))
+        print(cornell_table(run_cornell(runner, Path(args.cornell), gripper, args.rotations)))
     return 0
 
 

@@ -93,7 +93,8 @@ def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opt
     roi = request_roi(options, width, height)
     size = network_size(options, roi, depth)
     candidates = max(options.top_k, CHECK_CANDIDATES) if options.checks else options.top_k
-    prediction = runner.predict(rgb, depth, roi, size, candidates, with_maps=options.maps != "none")
+    prediction = runner.predict(rgb, depth, roi, size, candidates, with_maps=options.maps != "none",
+                                rotations=options.rotations)
     start = time.perf_counter()
     if options.checks:
         ranked: list[CheckedGrasp] = rank_grasps(prediction.grasps, depth, options.gripper(gripper),

@@ -32,6 +32,7 @@ from grasp.constants import CROP_SIZE, DECODE_MIN_DISTANCE, DECODE_THRESHOLD, SI
 from grasp.inputs import hole_mask, make_input
 from grasp.maps import MAP_NAMES, GraspMaps, SmoothedMaps, decode, smooth
 from grasp.rectangle import Grasp
+from grasp.rotations import average, turned, turns_for, unturned
 
 EDGE_MARGIN = 8  # network pixels at CROP_SIZE where no grasp centre may lie (see the module docstring)
 # Training crops are 224 x 224 at native resolution of Cornell-like images (fx ~ 580 px, objects at
@@ -216,14 +217,23 @@ class GraspRunner:
         outputs = self.session.run(self.output_names, {self.input_name: batch})
         return dict(zip(MAP_NAMES, outputs))
 
-    def infer(self, tensor: np.ndarray) -> GraspMaps:
-        """Maps for one ``4 x H x W`` input (H, W multiples of 32)."""
-        outputs = self.run_batch(tensor[None])
-        return GraspMaps(*(np.asarray(outputs[name], np.float32).reshape(tensor.shape[1:]) for name in MAP_NAMES))
+    def infer(self, tensor: np.ndarray, rotations: int = 1) -> GraspMaps:
+        """Maps for one ``4 x H x W`` input (H, W multiples of 32), averaged over ``rotations``
+        quarter turns of it (grasp.rotations); the turns of one shape run as one batch."""
+        by_shape: dict[tuple[int, ...], list[int]] = {}
+        for k in turns_for(rotations):
+            by_shape.setdefault(turned(tensor, k).shape, []).append(k)
+        maps = []
+        for turns in by_shape.values():
+            outputs = self.run_batch(np.stack([turned(tensor, k) for k in turns]))
+            for i, k in enumerate(turns):
+                maps.append(unturned(GraspMaps(*(np.asarray(outputs[name][i, 0], np.float32) for name in MAP_NAMES)), k))
+        return average(maps)
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray, roi: Roi, size: int, top_k: int = 1,
-                with_maps: bool = True) -> Prediction:
-        """Grasps for ``rgb`` (uint8 H x W x 3) and ``depth`` (float32 metres) inside ``roi``, best first."""
+                with_maps: bool = True, rotations: int = 1) -> Prediction:
+        """Grasps for ``rgb`` (uint8 H x W x 3) and ``depth`` (float32 metres) inside ``roi``, best first;
+        ``rotations`` 4 averages the maps over the input's four quarter turns (grasp.rotations)."""
         timing: dict[str, float] = {}
         start = time.perf_counter()
         rgb_crop = rgb[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
@@ -243,12 +253,18 @@ class GraspRunner:
                 f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs; the roi at size {size} "
                 f"gives {padded(shape[0])} x {padded(shape[1])} (choose roi and size to match)",
             )
+        if self.fixed_size and rotations > 1 and self.fixed_size[0] != self.fixed_size[1]:
+            raise PredictionError(
+                "unsupported_rotations",
+                f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs, which a quarter turn "
+                f"does not keep: use rotations=1",
+            )
         full = np.zeros((4, padded(shape[0]), padded(shape[1])), np.float32)
         full[:, :shape[0], :shape[1]] = tensor
         timing["preprocess"] = (time.perf_counter() - start) * 1000
 
         start = time.perf_counter()
-        raw = self.infer(full)
+        raw = self.infer(full, rotations)
         timing["inference"] = (time.perf_counter() - start) * 1000
 
         start = time.perf_counter()

@@ -11,6 +11,7 @@ from grasp.camera import check_rigid_transform
 from grasp.checks import Gripper
 from grasp.constants import DEFAULT_DEPTH_SCALE
 from grasp.imageio import RAW_DEPTH_ENCODINGS, RAW_RGB_ENCODINGS
+from grasp.rotations import ROTATION_CHOICES
 from service.settings import gripper_field
 
 MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, or this encoding
@@ -98,6 +99,11 @@ class GraspOptions(BaseModel):
                           "depth_scale) or 32FC1 (float32 metres); needs width and height. Unset: a depth file.")
     width: int | None = Field(None, ge=1, le=1_000_000, description="Columns of the raw frame(s).")
     height: int | None = Field(None, ge=1, le=1_000_000, description="Rows of the raw frame(s).")
+    rotations: int = Field(
+        1, examples=[1, 4],
+        description="4: run the network on the ROI turned by 0, 90, 180 and 270 degrees and average its maps "
+                    "(about 4x the inference time; more correct top grasps on real images, see the model card). "
+                    "1: the ROI as it is.")
     checks: bool = Field(
         True, description="Check candidate grasps against the depth and the gripper and return those that pass "
                           "first (see GraspResult.checks); false: the network's ranking alone.")
@@ -115,6 +121,13 @@ class GraspOptions(BaseModel):
     @classmethod
     def _roi(cls, value):
         parse_roi(value)
+        return value
+
+    @field_validator("rotations")
+    @classmethod
+    def _rotations(cls, value):
+        if value not in ROTATION_CHOICES:
+            raise ValueError(f"rotations must be one of {', '.join(map(str, ROTATION_CHOICES))}, got {value}")
         return value
 
     @field_validator("camera_to_base")

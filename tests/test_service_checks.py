@@ -114,6 +114,21 @@ def test_bad_gripper_values_are_a_clear_422(client, blocked_scene, name, value):
     assert_parameter_error(post(client, *blocked_scene, **{name: value}), name)
 
 
+def test_rotations_keep_a_symmetric_blob_in_place(client):
+    """The controlled model's Q follows the red channel pixel by pixel, so the four turns agree on
+    the disc: the averaged maps put the grasp where one pass does."""
+    rgb, depth = scene([(400, 260, 255)])
+    plain, turned = (post(client, rgb, depth, roi=FULL, size=640, checks="false", rotations=r) for r in (1, 4))
+    assert plain.status_code == turned.status_code == 200, turned.text
+    a, b = plain.json()["grasps"][0], turned.json()["grasps"][0]
+    assert abs(a["x"] - b["x"]) < 0.5 and abs(a["y"] - b["y"]) < 0.5 and abs(a["x"] - 400) < 1.5
+
+
+@pytest.mark.parametrize("value", ["2", "0", "8", "four", "4.5"])
+def test_bad_rotations_are_a_clear_422(client, blocked_scene, value):
+    assert_parameter_error(post(client, *blocked_scene, rotations=value), "rotations")
+
+
 def test_bad_checks_flag_and_size_auto_without_intrinsics(client, blocked_scene):
     assert_parameter_error(post(client, *blocked_scene, checks="maybe"), "checks")
     assert_parameter_error(post(client, *blocked_scene, size="auto"), "size=auto needs the camera intrinsics")

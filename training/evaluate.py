@@ -42,6 +42,7 @@ from grasp.inputs import make_input
 from grasp.maps import smooth
 from grasp.metric import angle_difference, grasp_success, iou
 from grasp.rectangle import Grasp
+from grasp.rotations import ROTATION_CHOICES
 from training.checkpoint import load_checkpoint
 from training.data.cornell import read_object_file
 from training.intervals import accuracy_summary, format_summary
@@ -87,7 +88,8 @@ def object_ids_for(source, objects: Path | None) -> list[str | None]:
 
 
 def evaluate(weights: Path, dataset: str, root: Path, split: str | None, options: dict,
-             figure_samples: int = 4, objects: Path | None = None, miss_views: bool = False) -> dict:
+             figure_samples: int = 4, objects: Path | None = None, miss_views: bool = False,
+             rotations: int = 1) -> dict:
     kind = "cornell" if dataset == "synthetic" else dataset
     source = open_source(kind, root, options)
     ids = object_ids_for(source, objects)
@@ -104,7 +106,7 @@ def evaluate(weights: Path, dataset: str, root: Path, split: str | None, options
         else:
             indices = list(range(len(source)))
         data = test_dataset(source, indices, kind, size=config.get("input_size", 224))
-        items = evaluate_items(model, data, torch.device("cpu"), top_k=TOP_K)
+        items = evaluate_items(model, data, torch.device("cpu"), top_k=TOP_K, rotations=rotations)
         records = [image_record(item, source.names[indices[item["index"]]], ids[indices[item["index"]]], fold)
                    for item in items]
         images += records
@@ -122,6 +124,7 @@ def evaluate(weights: Path, dataset: str, root: Path, split: str | None, options
         "dataset": dataset,
         "root": str(root),
         "split": split or "all",
+        "rotations": rotations,
         "accuracy": statistics.fmean(accuracies),
         "std": statistics.pstdev(accuracies) if len(accuracies) > 1 else 0.0,
         "n": sum(f["n"] for f in folds),
@@ -421,6 +424,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--report", type=Path, help="write report.md, report.json, predictions.png here")
     parser.add_argument("--misses", type=Path, metavar="DIR", help="write misses.png, misses.json, misses.md here")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--rotations", type=int, choices=ROTATION_CHOICES, default=1,
+                        help="average the maps over this many quarter turns of each view (the service's rotations)")
     args = parser.parse_args(argv)
     options = {"depth": args.depth} if args.dataset == "jacquard" else {}
     try:
@@ -429,7 +434,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.root.is_dir():
             raise ValueError(f"dataset root is not a folder: {args.root}")
         result = evaluate(args.weights, args.dataset, args.root, args.split, options, objects=args.objects,
-                          miss_views=args.misses is not None)
+                          miss_views=args.misses is not None, rotations=args.rotations)
     except (ValueError, FileNotFoundError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

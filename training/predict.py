@@ -12,6 +12,7 @@ from grasp.inputs import make_input
 from grasp.maps import GraspMaps, decode
 from grasp.metric import grasp_success
 from grasp.rectangle import Grasp
+from grasp.rotations import average, turned, turns_for, unturned
 
 
 def to_maps(outputs: tuple[torch.Tensor, ...]) -> list[GraspMaps]:
@@ -28,13 +29,15 @@ def predict_grasps(model: torch.nn.Module, x: torch.Tensor, top_k: int = 1) -> l
 
 @torch.no_grad()
 def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_size: int = 16,
-                   indices: list[int] | None = None, top_k: int = 1, change_input=None) -> list[dict]:
+                   indices: list[int] | None = None, top_k: int = 1, change_input=None,
+                   rotations: int = 1) -> list[dict]:
     """Per image: its index, the top-1 grasp (or None) and whether it is correct under the metric,
     the first ``top_k`` decoded grasps (best first) and the ground truth, both in the view's pixels.
 
     `dataset.view(i)` gives the image and its ground truth in the network's pixels; each image is
     read once, and the input is built by grasp.inputs.make_input as everywhere else;
-    ``change_input`` (4 x H x W array -> array) alters it on purpose (training.probe).
+    ``change_input`` (4 x H x W array -> array) alters it on purpose (training.probe); ``rotations``
+    4 averages the maps over the input's quarter turns, as the service's ``rotations`` does.
     """
     model.eval()
     indices = list(range(len(dataset))) if indices is None else indices
@@ -45,8 +48,10 @@ def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_
         inputs = [make_input(v.rgb, v.depth) for v in views]
         if change_input is not None:
             inputs = [change_input(a) for a in inputs]
-        x = torch.stack([torch.from_numpy(a) for a in inputs]).to(device)
-        for i, view, grasps in zip(chunk, views, predict_grasps(model, x, top_k)):
+        per_turn = [to_maps(model(torch.stack([torch.from_numpy(turned(a, k)) for a in inputs]).to(device)))
+                    for k in turns_for(rotations)]
+        maps = [average([unturned(turn[n], k) for k, turn in enumerate(per_turn)]) for n in range(len(inputs))]
+        for i, view, grasps in zip(chunk, views, (decode(m, top_k=top_k) for m in maps)):
             best = grasps[0] if grasps else None
             ok = best is not None and grasp_success(best, view.grasps)
             results.append({"index": i, "grasp": best, "correct": bool(ok), "grasps": grasps,

@@ -1,0 +1,87 @@
+"""Test-time rotations (grasp.rotations): the maps of a turned input, turned back, are the maps of
+the input; the runner's batched rotations are the average of the four turns run one by one."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from grasp.maps import GraspMaps, decode, draw_targets
+from grasp.rectangle import Grasp
+from grasp.rotations import average, turned, turns_for, unturned
+
+SHIPPED_ONNX = Path(__file__).resolve().parents[1] / "models" / "cffgn-synthetic.onnx"
+GRASPS = [Grasp(40.3, 27.6, math.radians(25.0), 30.0, 12.0), Grasp(70.2, 44.1, math.radians(-70.0), 22.0, 9.0)]
+
+
+def quarter_turn(height: int, width: int) -> np.ndarray:
+    """The 2 x 3 affine that np.rot90 applies to pixel centres of an H x W image: (x, y) -> (y, W-1-x)."""
+    return np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, width - 1.0]])
+
+
+def targets_turned(grasps, shape, k):
+    """Targets drawn in the frame of the image turned by k quarter turns."""
+    h, w = shape
+    for _ in range(k):
+        grasps = [g.transformed(quarter_turn(h, w)) for g in grasps]
+        h, w = w, h
+    return draw_targets(grasps, (h, w))
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3])
+def test_maps_of_a_turned_image_turned_back_are_the_maps_of_the_image(k):
+    shape = (64, 96)  # not square: odd turns swap the sides
+    original = draw_targets(GRASPS, shape)
+    turned_maps = targets_turned(GRASPS, shape, k)
+    assert turned_maps.shape == (shape if k % 2 == 0 else shape[::-1])
+    back = unturned(turned_maps, k)
+    for name in ("q", "cos2", "sin2", "width"):
+        # Pixel centres map onto pixel centres, so only ties on a rectangle's boundary may differ.
+        differ = np.abs(getattr(back, name) - getattr(original, name)) > 1e-5
+        assert differ.mean() < 0.002, (name, int(differ.sum()))
+    for found, expected in zip(decode(back, top_k=2), decode(original, top_k=2)):
+        assert found.x == pytest.approx(expected.x, abs=0.5) and found.y == pytest.approx(expected.y, abs=0.5)
+        assert math.cos(2 * (found.angle - expected.angle)) > math.cos(math.radians(2.0))
+
+
+def test_a_model_blind_to_orientation_averages_its_angle_away():
+    """A 'network' that predicts 30 degrees wherever it looks is 90 degrees off on odd turns: the
+    four turned-back angle vectors cancel, while Q and the opening are kept."""
+    blob = np.zeros((32, 32), np.float32)
+    blob[12:20, 12:20] = 0.9  # symmetric under quarter turns
+    constant = GraspMaps(blob, np.full_like(blob, math.cos(math.radians(60))),
+                         np.full_like(blob, math.sin(math.radians(60))), np.full_like(blob, 0.2))
+    merged = average([unturned(constant, k) for k in turns_for(4)])
+    np.testing.assert_allclose(merged.q, blob, atol=1e-6)
+    np.testing.assert_allclose(merged.width, 0.2, atol=1e-6)
+    assert np.abs(merged.cos2).max() < 1e-6 and np.abs(merged.sin2).max() < 1e-6
+
+
+def test_turned_inputs_and_choices():
+    tensor = np.arange(4 * 2 * 3, dtype=np.float32).reshape(4, 2, 3)
+    assert turned(tensor, 1).shape == (4, 3, 2) and turned(tensor, 1).flags.c_contiguous
+    np.testing.assert_array_equal(turned(turned(tensor, 1), 3), tensor)
+    assert turns_for(1) == (0,) and turns_for(4) == (0, 1, 2, 3)
+    for bad in (0, 2, 3, 8):
+        with pytest.raises(ValueError, match="rotations must be one of"):
+            turns_for(bad)
+    with pytest.raises(ValueError):
+        average([])
+
+
+@pytest.mark.parametrize("shape", [(224, 224), (224, 288)])
+def test_the_runner_averages_the_four_turns(shape):
+    from service.runner import GraspRunner
+
+    runner = GraspRunner(SHIPPED_ONNX, threads=1)
+    rng = np.random.default_rng(3)
+    tensor = rng.normal(size=(4, *shape)).astype(np.float32)
+    merged = runner.infer(tensor, rotations=4)
+    one_by_one = average([unturned(runner.infer(turned(tensor, k)), k) for k in range(4)])
+    assert merged.shape == shape
+    for name in ("q", "cos2", "sin2", "width"):
+        np.testing.assert_allclose(getattr(merged, name), getattr(one_by_one, name), atol=1e-5)
+    plain = runner.infer(tensor)
+    assert np.abs(plain.q - merged.q).max() > 1e-3  # the turns do change the maps of this network
