@@ -1,7 +1,8 @@
 """The service's pipeline stages, in process (no HTTP): the 640 x 480 scene as each kind of upload
 (PNG + 16-bit PNG depth, JPEG + 16-bit PNG depth, raw rgb8 + 16UC1 frames) through
 ``service.pipeline.handle_grasp`` (decode, preprocess, inference, postprocess as the pipeline
-itself times them), with and without the maps in the response and the depth checks."""
+itself times them), with and without the maps in the response and the depth checks, and with the
+four test-time rotations (``rotations=4``)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,9 +13,9 @@ from service.runner import GraspRunner
 from service.schemas import MAPS_ENCODING, STAGES, GraspOptions
 from service.settings import Settings
 
-# (upload kind, maps, checks) of each row: the PNG pair as before, then the faster uploads.
-ROWS = (("png+png16", "none", True), ("png+png16", MAPS_ENCODING, True), ("jpeg+png16", "none", True),
-        ("raw", "none", True), ("raw", "none", False))
+# (upload kind, maps, checks, rotations) of each row: the PNG pair as before, then the faster uploads.
+ROWS = (("png+png16", "none", True, 1), ("png+png16", MAPS_ENCODING, True, 1), ("jpeg+png16", "none", True, 1),
+        ("raw", "none", True, 1), ("raw", "none", False, 1), ("raw", "none", True, 4))
 
 
 def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], threads: int, runs: int,
@@ -24,18 +25,19 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
     runner.warm_up()
     max_pixels = Settings().max_pixels
     results = []
-    for kind, maps, checks in ROWS:
+    for kind, maps, checks, rotations in ROWS:
         rgb, depth, params = parts[kind]
-        options = GraspOptions(maps=maps, checks=checks, **params)
+        options = GraspOptions(maps=maps, checks=checks, rotations=rotations, **params)
         stages: list[dict] = []
 
         def once():
             stages.append(handle_grasp(runner, rgb, depth, options, max_pixels).timing_ms.model_dump())
 
-        wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks}")
+        wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks} rotations={rotations}")
         timed = stages[warmup:]
         results.append({
-            "input": kind, "maps": maps, "checks": checks, "threads": threads, "wall": summarize(wall),
+            "input": kind, "maps": maps, "checks": checks, "rotations": rotations, "threads": threads,
+            "wall": summarize(wall),
             "stages": {s: summarize([t[s] for t in timed]) for s in STAGES},
             "samples_ms": [round(v, 3) for v in wall],
         })
