@@ -159,12 +159,15 @@ def test_the_grasps_model_answers_what_post_grasp_answers(server, client):
         got = result.as_numpy("grasps")
         assert got.shape == (len(expected), 6)
         np.testing.assert_allclose(got, [[g[c] for c in columns] for g in expected], rtol=1e-6, atol=1e-5)
-    # Depth in metres (FP32) and a ROI as /grasp takes them.
-    metres = client.infer("cffgn-grasps", _frame_inputs(rgb, depth.astype(np.float32) * np.float32(0.001)),
-                          parameters={"top_k": 2, "roi": "48,8,224,224", "checks": False}).as_numpy("grasps")
-    plain = httpx.post(server.url + "/grasp", files={"rgb": ("rgb.png", rgb_png), "depth": ("depth.png", depth_png)},
-                       params={"top_k": 2, "roi": "48,8,224,224", "checks": "false", "maps": "none"}).json()["grasps"]
-    np.testing.assert_allclose(metres, [[g[c] for c in columns] for g in plain], rtol=1e-6, atol=1e-5)
+    # Depth in metres (FP32), a ROI and the test-time rotations as /grasp takes them.
+    for rotations in (1, 4):
+        metres = client.infer("cffgn-grasps", _frame_inputs(rgb, depth.astype(np.float32) * np.float32(0.001)),
+                              parameters={"top_k": 2, "roi": "48,8,224,224", "checks": False, "rotations": rotations})
+        plain = httpx.post(server.url + "/grasp", files={"rgb": ("rgb.png", rgb_png), "depth": ("depth.png", depth_png)},
+                           params={"top_k": 2, "roi": "48,8,224,224", "checks": "false", "maps": "none",
+                                   "rotations": rotations}).json()["grasps"]
+        np.testing.assert_allclose(metres.as_numpy("grasps"), [[g[c] for c in columns] for g in plain],
+                                   rtol=1e-6, atol=1e-5)
 
 
 def test_the_grasps_model_refuses_frames_and_parameters_that_do_not_fit(client):
