@@ -227,7 +227,8 @@ class GraspRunner:
         for turns in by_shape.values():
             outputs = self.run_batch(np.stack([turned(tensor, k) for k in turns]))
             for i, k in enumerate(turns):
-                maps.append(unturned(GraspMaps(*(np.asarray(outputs[name][i, 0], np.float32) for name in MAP_NAMES)), k))
+                maps.append(unturned(GraspMaps(*(np.asarray(outputs[name][i, 0], np.float32)
+                                                 for name in MAP_NAMES)), k))
         return average(maps)
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray, roi: Roi, size: int, top_k: int = 1,
