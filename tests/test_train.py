@@ -165,7 +165,8 @@ def test_off_grasp_weight_outside_0_1_is_refused():
 
 @pytest.mark.parametrize("bad, message", [({"depth_tilt_m": 2}, "depth_tilt_m must be in"),
                                           ({"colour_dropout": 1.5}, "colour_dropout must be in"),
-                                          ({"colour_patches": "0.5"}, "colour_patches must be a number")])
+                                          ({"colour_patches": "0.5"}, "colour_patches must be a number"),
+                                          ({"max_rotation_deg": 200}, "max_rotation_deg must be in")])
 def test_augmentations_out_of_range_are_refused_with_the_config(bad, message):
     with pytest.raises(ValueError, match=message):
         validate(config_from_dict({**bad, "data": [{"kind": "cornell", "root": "x"}]}))

@@ -46,6 +46,7 @@ class TrainConfig:
     loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
     off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
     augment: bool = True
+    max_rotation_deg: float = 30.0  # augmentation: the view's random rotation, +- this (the paper's 30)
     depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
     colour_jitter: float = 0.0  # augmentation: random white balance, exposure, saturation, 1 +- this
     scale_jitter: float = 0.0  # augmentation: the random crop's side times 1 +- this (other object scales)
@@ -65,7 +66,7 @@ class TrainConfig:
 
     def augment_config(self) -> AugmentConfig:
         """The augmentations beyond the paper's, as the datasets take them (ValueError if out of range)."""
-        return AugmentConfig(depth_tilt_m=self.depth_tilt_m, colour_jitter=self.colour_jitter,
+        return AugmentConfig(max_rotation_deg=self.max_rotation_deg, depth_tilt_m=self.depth_tilt_m, colour_jitter=self.colour_jitter,
                              scale_jitter=self.scale_jitter, colour_dropout=self.colour_dropout,
                              random_window=self.random_window, colour_patches=self.colour_patches)
 
