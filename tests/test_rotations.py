@@ -85,3 +85,16 @@ def test_the_runner_averages_the_four_turns(shape):
         np.testing.assert_allclose(getattr(merged, name), getattr(one_by_one, name), atol=1e-5)
     plain = runner.infer(tensor)
     assert np.abs(plain.q - merged.q).max() > 1e-3  # the turns do change the maps of this network
+
+
+def test_a_fixed_non_square_model_refuses_rotations(tmp_path):
+    from service.runner import GraspRunner, PredictionError, Roi
+    from tests.support.service import build_controlled_model, disc_scene
+
+    runner = GraspRunner(build_controlled_model(tmp_path / "fixed.onnx", height=224, width=288), threads=1)
+    rgb, depth = disc_scene(centre=(150, 110))
+    roi = Roi(0, 0, 288, 224)
+    assert runner.predict(rgb, depth, roi, 288, rotations=1).grasps  # the size it was built for
+    with pytest.raises(PredictionError, match="use rotations=1") as refused:
+        runner.predict(rgb, depth, roi, 288, rotations=4)
+    assert refused.value.code == "unsupported_rotations"
