@@ -48,9 +48,10 @@ def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_
         inputs = [make_input(v.rgb, v.depth) for v in views]
         if change_input is not None:
             inputs = [change_input(a) for a in inputs]
+        turns = turns_for(rotations)
         per_turn = [to_maps(model(torch.stack([torch.from_numpy(turned(a, k)) for a in inputs]).to(device)))
-                    for k in turns_for(rotations)]
-        maps = [average([unturned(turn[n], k) for k, turn in enumerate(per_turn)]) for n in range(len(inputs))]
+                    for k in turns]
+        maps = [average([unturned(turn[n], k) for k, turn in zip(turns, per_turn)]) for n in range(len(inputs))]
         for i, view, grasps in zip(chunk, views, (decode(m, top_k=top_k) for m in maps)):
             best = grasps[0] if grasps else None
             ok = best is not None and grasp_success(best, view.grasps)
