@@ -16,7 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
-from grasp.maps import GraspMaps
+from grasp.maps import MAP_NAMES, GraspMaps
 
 #: The choices a caller has: the input alone, or all four quarter turns.
 ROTATION_CHOICES = (1, 4)
@@ -25,7 +25,7 @@ ROTATION_CHOICES = (1, 4)
 def turns_for(rotations: int) -> tuple[int, ...]:
     """The quarter turns (0-3) that ``rotations`` stands for."""
     if rotations not in ROTATION_CHOICES:
-        raise ValueError(f"rotations must be one of {ROTATION_CHOICES}, got {rotations!r}")
+        raise ValueError(f"rotations must be one of {', '.join(map(str, ROTATION_CHOICES))}, got {rotations!r}")
     return tuple(range(rotations))
 
 
@@ -37,7 +37,7 @@ def turned(tensor: np.ndarray, k: int) -> np.ndarray:
 def unturned(maps: GraspMaps, k: int) -> GraspMaps:
     """The maps of an input turned by ``k`` quarter turns, in the unturned input's pixels and angles."""
     sign = np.float32(-1.0 if k % 2 else 1.0)  # 2 * (angle - k * 90 deg) = 2 * angle - k * 180 deg
-    back = [np.rot90(m, -k) for m in (maps.q, maps.cos2, maps.sin2, maps.width)]
+    back = [np.rot90(getattr(maps, name), -k) for name in MAP_NAMES]
     return GraspMaps(back[0], back[1] * sign, back[2] * sign, back[3])
 
 
@@ -46,5 +46,4 @@ def average(maps: Sequence[GraspMaps]) -> GraspMaps:
         raise ValueError("average needs at least one set of maps")
     if len(maps) == 1:
         return maps[0]
-    return GraspMaps(*(np.mean([getattr(m, name) for m in maps], axis=0)
-                       for name in ("q", "cos2", "sin2", "width")))
+    return GraspMaps(*(np.mean([getattr(m, name) for m in maps], axis=0) for name in MAP_NAMES))

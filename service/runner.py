@@ -220,13 +220,16 @@ class GraspRunner:
     def infer(self, tensor: np.ndarray, rotations: int = 1) -> GraspMaps:
         """Maps for one ``4 x H x W`` input (H, W multiples of 32), averaged over ``rotations``
         quarter turns of it (grasp.rotations); the turns of one shape run as one batch."""
-        by_shape: dict[tuple[int, ...], list[int]] = {}
+        by_shape: dict[tuple[int, ...], list[tuple[int, np.ndarray]]] = {}
         for k in turns_for(rotations):
-            by_shape.setdefault(turned(tensor, k).shape, []).append(k)
+            view = turned(tensor, k)
+            by_shape.setdefault(view.shape, []).append((k, view))
         maps = []
-        for turns in by_shape.values():
-            outputs = self.run_batch(np.stack([turned(tensor, k) for k in turns]))
-            for i, k in enumerate(turns):
+        for group in by_shape.values():
+            # One view alone goes in as it is (no copy): the plain request pays nothing for the turns.
+            batch = group[0][1][None] if len(group) == 1 else np.stack([view for _, view in group])
+            outputs = self.run_batch(batch)
+            for i, (k, _) in enumerate(group):
                 maps.append(unturned(GraspMaps(*(np.asarray(outputs[name][i, 0], np.float32)
                                                  for name in MAP_NAMES)), k))
         return average(maps)

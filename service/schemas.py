@@ -11,7 +11,7 @@ from grasp.camera import check_rigid_transform
 from grasp.checks import Gripper
 from grasp.constants import DEFAULT_DEPTH_SCALE
 from grasp.imageio import RAW_DEPTH_ENCODINGS, RAW_RGB_ENCODINGS
-from grasp.rotations import ROTATION_CHOICES
+from grasp.rotations import turns_for
 from service.settings import gripper_field
 
 MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, or this encoding
@@ -127,8 +127,7 @@ class GraspOptions(BaseModel):
     @field_validator("rotations")
     @classmethod
     def _rotations(cls, value):
-        if value not in ROTATION_CHOICES:
-            raise ValueError(f"rotations must be one of {', '.join(map(str, ROTATION_CHOICES))}, got {value}")
+        turns_for(value)  # the one check of the choices (ValueError with the message)
         return value
 
     @field_validator("camera_to_base")

@@ -11,7 +11,6 @@ import torch.distributed as dist
 from grasp.inputs import make_input
 from grasp.maps import GraspMaps, decode
 from grasp.metric import grasp_success
-from grasp.rectangle import Grasp
 from grasp.rotations import average, turned, turns_for, unturned
 
 
@@ -19,12 +18,6 @@ def to_maps(outputs: tuple[torch.Tensor, ...]) -> list[GraspMaps]:
     """(q, cos2, sin2, width) tensors of N x 1 x H x W -> one GraspMaps of float32 arrays per image."""
     arrays = [o.detach().float().cpu().numpy()[:, 0] for o in outputs]
     return [GraspMaps(*(a[i] for a in arrays)) for i in range(arrays[0].shape[0])]
-
-
-@torch.no_grad()
-def predict_grasps(model: torch.nn.Module, x: torch.Tensor, top_k: int = 1) -> list[list[Grasp]]:
-    model.eval()
-    return [decode(m, top_k=top_k) for m in to_maps(model(x))]
 
 
 @torch.no_grad()
