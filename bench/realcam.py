@@ -1,12 +1,14 @@
 """`python -m bench.realcam --model FILE`: how often the service's top grasp is physically sound on
-real camera frames, with the depth checks off and on, at a fixed and at the automatic size; and the
-top-1 rectangle-metric accuracy on real Cornell images with the checks off and on.
+real camera frames, with the depth checks off and on, for the whole frame (at its own and at the
+automatic size) and for the ROI found around the objects; and the top-1 rectangle-metric accuracy on
+real Cornell images with the checks off and on.
 
 Everything runs through ``service.pipeline.predict_checked`` (the ONNX model through
 ``service.runner.GraspRunner``, the checks and the ranking exactly as POST /grasp does after decoding).
 
-Realcam frames (``--root``, the layout of /work/shared/data/realcam): the ROI is the whole frame;
-"fixed" is the network at the frame's own resolution (size = its longer side), "auto" is size=auto.
+Realcam frames (``--root``, the layout of /work/shared/data/realcam), three views (``VIEWS``): the
+whole frame at its own resolution (size=native), the whole frame at size=auto, and roi=auto (the
+square around the objects found in the depth, ``grasp.region``) at its own resolution.
 A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
 least 5 mm above the support plane fitted to the frame), its opening is one the gripper has, and
 both fingers can go down beside the object (``grasp.checks``). With the checks on, the ranker uses
@@ -48,7 +50,8 @@ from training.intervals import wilson_interval  # numpy only, no torch
 
 DEFAULT_REALCAM = Path("/work/shared/data/realcam")
 DEFAULT_CORNELL = Path("/work/shared/data/cornell-dev/01")
-SIZES = ("fixed", "auto")
+# view name -> (roi, size) of POST /grasp; roi None = the whole frame
+VIEWS = {"whole frame": (None, "native"), "whole frame, size=auto": (None, "auto"), "roi=auto": ("auto", "native")}
 TILE = (200, 150)  # contact sheet tile, width x height (a sheet of about 2 MB)
 SHEET_COLUMNS = 4  # frames per row (each frame: checks off | checks on)
 
@@ -98,11 +101,12 @@ def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
                    and checks.fingers_clear is True)
 
 
-def frame_options(frame: Frame, size: str, checks: bool, rotations: int = 1) -> GraspOptions:
+def frame_options(frame: Frame, view: str, checks: bool, rotations: int = 1) -> GraspOptions:
     height, width = frame.depth.shape
+    roi, size = VIEWS[view]
     k = frame.intrinsics
-    return GraspOptions(roi=f"0,0,{width},{height}", size="auto" if size == "auto" else -(-max(width, height) // 32) * 32,
-                        top_k=1, maps="none", checks=checks, rotations=rotations, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
+    return GraspOptions(roi=roi or f"0,0,{width},{height}", size=size, top_k=1, maps="none", checks=checks,
+                        rotations=rotations, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
 
 
 def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: Gripper) -> tuple[Grasp | None, int]:
@@ -110,25 +114,25 @@ def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: G
     return (result.grasps[0][0] if result.grasps else None), result.size
 
 
-def candidates_passing(runner: GraspRunner, frame: Frame, size: str, gripper: Gripper, rotations: int = 1) -> int:
+def candidates_passing(runner: GraspRunner, frame: Frame, view: str, gripper: Gripper, rotations: int = 1) -> int:
     """How many of the checked candidates pass every check (0: the checks can only fall back on Q)."""
-    options = frame_options(frame, size, True, rotations).model_copy(update={"top_k": CHECK_CANDIDATES})
+    options = frame_options(frame, view, True, rotations).model_copy(update={"top_k": CHECK_CANDIDATES})
     result = predict_checked(runner, frame.rgb, frame.depth, options, gripper)
     return sum(checks.passed for _, checks in result.grasps)
 
 
 def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper, rotations: int = 1) -> tuple[dict, dict]:
-    """``{(size, checks): [(grasp, verdict, network size) per frame]}`` and
-    ``{size: [candidates passing every check, per frame]}``."""
+    """``{(view, checks): [(grasp, verdict, network size) per frame]}`` and
+    ``{view: [candidates passing every check, per frame]}``."""
     results, passing = {}, {}
-    for size in SIZES:
+    for view in VIEWS:
         for checks in (False, True):
             rows = []
             for frame in frames:
-                grasp, used = top_grasp(runner, frame.rgb, frame.depth, frame_options(frame, size, checks, rotations), gripper)
+                grasp, used = top_grasp(runner, frame.rgb, frame.depth, frame_options(frame, view, checks, rotations), gripper)
                 rows.append((grasp, judge(grasp, frame, gripper), used))
-            results[size, checks] = rows
-        passing[size] = [candidates_passing(runner, frame, size, gripper, rotations) for frame in frames]
+            results[view, checks] = rows
+        passing[view] = [candidates_passing(runner, frame, view, gripper, rotations) for frame in frames]
     return results, passing
 
 
@@ -163,17 +167,17 @@ def fraction(successes: int, total: int) -> str:
 
 
 def realcam_table(results: dict, passing: dict) -> str:
-    lines = ["| size | checks | sound top grasps | share | 95 % Wilson | centre on the mask (masked frames) "
+    lines = ["| view (network sizes) | checks | sound top grasps | share | 95 % Wilson | centre on the mask (masked frames) "
              f"| frames where one of the {CHECK_CANDIDATES} candidates passes the checks |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
-    for (size, checks), rows in results.items():
+    for (view, checks), rows in results.items():
         sound = sum(v.sound for _, v, _ in rows)
         masked = [v for _, v, _ in rows if v.by_mask]
         on_mask = sum(v.on_object for v in masked)
         sizes = sorted({used for _, _, used in rows})
-        label = f"{size} ({', '.join(map(str, sizes))})"
+        label = f"{view} ({', '.join(map(str, sizes)) if len(sizes) <= 6 else f'{sizes[0]}-{sizes[-1]}'})"
         lines.append(f"| {label} | {'on' if checks else 'off'} | {fraction(sound, len(rows))} | "
-                     f"{on_mask} / {len(masked)} | {sum(n > 0 for n in passing[size])} / {len(rows)} |")
+                     f"{on_mask} / {len(masked)} | {sum(n > 0 for n in passing[view])} / {len(rows)} |")
     return "\n".join(lines)
 
 
@@ -197,9 +201,9 @@ def _tile(frame: Frame, grasp: Grasp | None, verdict: Verdict, title: str) -> np
     return tile
 
 
-def contact_sheet(frames: list[Frame], results: dict, size: str) -> np.ndarray:
+def contact_sheet(frames: list[Frame], results: dict, view: str) -> np.ndarray:
     """RGB sheet: per frame the top grasp with checks off, then on (green border: sound)."""
-    pairs = [np.hstack([_tile(frame, *results[size, checks][i][:2], f"checks {'on' if checks else 'off'}")
+    pairs = [np.hstack([_tile(frame, *results[view, checks][i][:2], f"checks {'on' if checks else 'off'}")
                         for checks in (False, True)]) for i, frame in enumerate(frames)]
     blank = np.zeros_like(pairs[0])
     pairs += [blank] * (-len(pairs) % SHEET_COLUMNS)
@@ -214,8 +218,8 @@ def main(argv=None) -> int:
                         help="Cornell images with cpos rectangles ('' to skip)")
     parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
                         help="contact sheet PNG to write")
-    parser.add_argument("--sheet-size", choices=SIZES, default="fixed",
-                        help="which size the sheet shows (default: fixed, the figure the model card quotes)")
+    parser.add_argument("--sheet-view", choices=VIEWS, default="whole frame",
+                        help="which view the sheet shows (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (0 = one per core)")
     parser.add_argument("--rotations", type=int, choices=ROTATION_CHOICES, default=1,
                         help="average the maps over this many quarter turns of the input (POST /grasp's rotations)")
@@ -229,7 +233,7 @@ def main(argv=None) -> int:
     print(f"## Real camera frames ({len(frames)}, {args.root}), model {args.model}, rotations {args.rotations}\n")
     print(realcam_table(realcam, passing))
     args.sheet.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_size), cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_view), cv2.COLOR_RGB2BGR))
     print(f"\ncontact sheet: {args.sheet}")
     if args.cornell:
         print(f"\n## Cornell ({args.cornell}), top-1 rectangle metric\n")

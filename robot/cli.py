@@ -181,7 +181,8 @@ def bag(args) -> int:
 
 def _model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, help="ONNX model (default: CFFGN_MODEL, else the shipped model)")
-    parser.add_argument("--roi", help="x,y,w,h in pixels (default: the centred 224 x 224 square)")
+    parser.add_argument("--roi", help="x,y,w,h in pixels, or auto: around the objects found in the depth "
+                                      "(default: the centred 224 x 224 square)")
     parser.add_argument("--top-k", type=int, default=1, help="grasps per frame, best first (default 1)")
 
 
@@ -207,7 +208,8 @@ def parser() -> argparse.ArgumentParser:
     predict_parser.add_argument("--camera-info", type=Path, metavar="FILE",
                                 help="ROS camera_info YAML/JSON, RealSense intrinsics JSON or {fx, fy, cx, cy} JSON")
     _model_options(predict_parser)
-    predict_parser.add_argument("--size", help="the ROI's longer side at the network, a multiple of 32, or auto")
+    predict_parser.add_argument("--size", help="the ROI's longer side at the network, a multiple of 32, native (the "
+                                                          "ROI's own resolution) or auto (needs the intrinsics)")
     predict_parser.add_argument("--depth-scale", type=float, help="metres per unit of integer depth (default 0.001)")
     predict_parser.add_argument("--camera-to-base", help="16 comma-separated numbers, row-major 4 x 4")
     predict_parser.add_argument("--no-checks", dest="checks", action="store_false",

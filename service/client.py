@@ -326,8 +326,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("rgb", type=Path, help="PNG or JPEG colour image")
     parser.add_argument("depth", type=Path, help="16-bit PNG, float32 TIFF (metres) or .npy depth")
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the service (default %(default)s)")
-    parser.add_argument("--roi", help="x,y,w,h in pixels (default: the centred 224 x 224 square)")
-    parser.add_argument("--size", type=int, help="the ROI's longer side at the network (multiple of 32)")
+    parser.add_argument("--roi", help="x,y,w,h in pixels, or auto: around the objects found in the depth "
+                                      "(default: the centred 224 x 224 square)")
+    parser.add_argument("--size", help="the ROI's longer side at the network (a multiple of 32), native (the "
+                                       "ROI's own resolution) or auto (needs the intrinsics)")
     parser.add_argument("--top-k", type=int, default=1, help="grasps to return (default 1)")
     parser.add_argument("--depth-scale", type=float, help="metres per unit of integer depth (default 0.001)")
     for name in ("fx", "fy", "cx", "cy"):

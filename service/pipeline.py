@@ -18,6 +18,7 @@ import numpy as np
 from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
 from grasp.checks import CheckedGrasp, GraspChecks, Gripper, rank_grasps
 from grasp.rectangle import Grasp
+from grasp.region import object_region
 from service.errors import unprocessable
 from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decode_rgb
 from service.runner import GraspRunner, Prediction, Roi, auto_size
@@ -66,20 +67,28 @@ def _poses(grasp, depth: np.ndarray, options: GraspOptions) -> tuple[CameraPose 
 @dataclass
 class CheckedPrediction:
     """The runner's prediction, its grasps re-ranked by the checks (``checks`` None where they are off)
-    and cut to top_k, and the network size used."""
+    and cut to top_k, and the ROI and network size used."""
 
     prediction: Prediction
     grasps: list[tuple[Grasp, GraspChecks | None]]
+    roi: Roi
     size: int
 
 
 def network_size(options: GraspOptions, roi: Roi, depth: np.ndarray) -> int:
     if options.size == "auto":
         return auto_size(roi, depth, options.fx, MAX_SIZE)
+    if options.size == "native":
+        return min(max(roi.w, roi.h), MAX_SIZE)
     return options.size
 
 
-def request_roi(options: GraspOptions, width: int, height: int) -> Roi:
+def request_roi(options: GraspOptions, depth: np.ndarray) -> Roi:
+    """The ROI asked for; with roi=auto the box around the objects, or the whole image where none is found."""
+    height, width = depth.shape
+    if options.roi_is_auto:
+        box = object_region(depth)
+        return Roi(*box) if box is not None else Roi(0, 0, width, height)
     box = options.roi_box
     roi = Roi(*box) if box is not None else Roi.default(width, height)
     roi.check_inside(width, height)
@@ -89,8 +98,7 @@ def request_roi(options: GraspOptions, width: int, height: int) -> Roi:
 def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options: GraspOptions,
                     gripper: Gripper) -> CheckedPrediction:
     """Prediction, checks and ranking of one request on decoded images (what /grasp does after decoding)."""
-    height, width = depth.shape
-    roi = request_roi(options, width, height)
+    roi = request_roi(options, depth)
     size = network_size(options, roi, depth)
     candidates = max(options.top_k, CHECK_CANDIDATES) if options.checks else options.top_k
     prediction = runner.predict(rgb, depth, roi, size, candidates, with_maps=options.maps != "none",
@@ -103,7 +111,7 @@ def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opt
     else:
         grasps = [(g, None) for g in prediction.grasps]
     prediction.timing_ms["postprocess"] += (time.perf_counter() - start) * 1000
-    return CheckedPrediction(prediction, grasps[:options.top_k], size)
+    return CheckedPrediction(prediction, grasps[:options.top_k], roi, size)
 
 
 def _result(grasp: Grasp, checks: GraspChecks | None, depth: np.ndarray, options: GraspOptions) -> GraspResult:
@@ -160,6 +168,6 @@ def grasp_response(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opti
     timing["total"] = (time.perf_counter() - start) * 1000
     info = runner.info
     return GraspResponse(
-        grasps=results, size=checked.size, maps=maps, timing_ms=Timing(**timing),
+        grasps=results, roi=checked.roi.as_list(), size=checked.size, maps=maps, timing_ms=Timing(**timing),
         model=ModelSummary(name=info.name, version=info.version, sha256=info.sha256),
     )

@@ -17,7 +17,9 @@ from service.settings import gripper_field
 MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, or this encoding
 MAPS_CHOICES = get_args(MapsChoice)
 MAPS_ENCODING = MAPS_CHOICES[1]
-ROI_PATTERN = r"^\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*$"
+ROI_AUTO = "auto"  # the roi value that has the service find the objects in the depth (grasp.region)
+ROI_PATTERN = r"^\s*(auto|\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6})\s*$"
+SizeChoice = Literal["auto", "native"]
 MAX_SIZE = 2048
 # Focal lengths in pixels: below this a pose (pixels * metres / fx) can overflow to infinity.
 MIN_FOCAL = 1e-6
@@ -43,8 +45,13 @@ def _numbers(value, count: int, name: str) -> list[float]:
     return numbers
 
 
+def is_auto_roi(value) -> bool:
+    return isinstance(value, str) and value.strip() == ROI_AUTO
+
+
 def parse_roi(value) -> tuple[int, int, int, int] | None:
-    if value is None:
+    """The box of an ``x,y,w,h`` roi; None for no roi and for ``auto`` (chosen per image)."""
+    if value is None or is_auto_roi(value):
         return None
     numbers = _numbers(value, 4, "roi")
     if any(n != int(n) or n < 0 for n in numbers):
@@ -69,14 +76,18 @@ class GraspOptions(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     roi: str | None = Field(
-        None, pattern=ROI_PATTERN, examples=["208,128,224,224"],
-        description="x,y,w,h in pixels of the image as sent; default the centred 224 x 224 square.",
+        None, pattern=ROI_PATTERN, examples=["208,128,224,224", ROI_AUTO],
+        description="x,y,w,h in pixels of the image as sent; default the centred 224 x 224 square. 'auto': the "
+                    "square around the objects standing on the support plane, found in the depth (objects "
+                    "touching the image's border are left out), or the whole image where none is found; "
+                    "for whole camera frames, with size=native. The response's roi says which was used.",
     )
-    size: Annotated[int, Field(ge=32, le=MAX_SIZE, multiple_of=32)] | Literal["auto"] = Field(
-        224, examples=[224, "auto"],
-        description="The ROI's longer side is scaled to this many pixels (aspect kept). 'auto' (needs the "
-                    "intrinsics): the size at which the ROI's median depth has the ~500 pixels per metre the "
-                    "network was trained at, a multiple of 32 within the limits.")
+    size: Annotated[int, Field(ge=32, le=MAX_SIZE, multiple_of=32)] | SizeChoice = Field(
+        224, examples=[224, "native", "auto"],
+        description="The ROI's longer side is scaled to this many pixels (aspect kept). 'native': the ROI at the "
+                    "image's own resolution, not resized (scaled down only where its longer side exceeds the "
+                    "largest size). 'auto' (needs the intrinsics): the size at which the ROI's median depth has "
+                    "the ~500 pixels per metre the network was trained at, a multiple of 32 within the limits.")
     top_k: int = Field(1, ge=1, le=50, description="How many grasps to return at most, best first.")
     maps: MapsChoice = Field(
         MAPS_ENCODING, description="'none' to leave the maps out of the response.")
@@ -157,6 +168,10 @@ class GraspOptions(BaseModel):
         return parse_roi(self.roi)
 
     @property
+    def roi_is_auto(self) -> bool:
+        return is_auto_roi(self.roi)
+
+    @property
     def transform(self) -> np.ndarray | None:
         return parse_transform(self.camera_to_base)
 
@@ -178,7 +193,8 @@ class GraspJSONRequest(GraspOptions):
     depth: str = Field(description="Base64 of the depth: 16-bit PNG, float32 TIFF (metres) or .npy, or of the raw "
                                    "pixels with depth_encoding.")
     roi: str | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=4, max_length=4)] | None = Field(
-        None, examples=[[208, 128, 224, 224]], description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent.")
+        None, examples=[[208, 128, 224, 224], ROI_AUTO],
+        description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent, or 'auto' (see the query parameter).")
     camera_to_base: str | Annotated[list[float], Field(min_length=16, max_length=16)] | None = Field(
         None, description="16 numbers, the row-major 4 x 4 camera-to-robot-base transform.")
 
@@ -262,7 +278,9 @@ class ModelSummary(BaseModel):
 
 class GraspResponse(BaseModel):
     grasps: list[GraspResult] = Field(description="Best first; empty when no grasp is above the quality threshold.")
-    size: int = Field(description="The network size the ROI was scaled to (the chosen one with size=auto).")
+    roi: list[int] = Field(description="[x, y, w, h] the network saw, in pixels of the image as sent (the chosen "
+                                       "one with roi=auto).")
+    size: int = Field(description="The network size the ROI was scaled to (the chosen one with size=auto or native).")
     maps: MapsResult | None
     timing_ms: Timing
     model: ModelSummary

@@ -1,14 +1,15 @@
 """bench.realcam on a few real frames and the Cornell dev images (only where $CFFGN_SAMPLE_DATA is set).
 
 The bounds are loose versions of what the shipped model measured (docs/depth-checks.md): with the
-checks on, 4 of these 6 frames have a sound top grasp, 1 with them off; Cornell dev top-1 is 33 / 49
+checks on, 5 of these 6 frames have a sound top grasp over the whole frame, 2 with them off; with
+roi=auto 5 and 3, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and 0); Cornell dev top-1 is 33 / 49
 with the checks on, 32 / 49 off.
 """
 from __future__ import annotations
 
 import pytest
 
-from bench.realcam import read_frames, run_cornell, run_realcam, wilson_interval
+from bench.realcam import VIEWS, read_frames, run_cornell, run_realcam, wilson_interval
 from grasp.checks import Gripper
 from service.runner import GraspRunner
 from service.settings import DEFAULT_MODEL
@@ -39,11 +40,15 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
     assert len(frames) == len(FRAMES)
     results, passing = run_realcam(runner, frames, Gripper())
     sound = {key: sum(verdict.sound for _, verdict, _ in rows) for key, rows in results.items()}
-    assert sound["fixed", True] >= 3 and sound["fixed", True] > sound["fixed", False], sound
-    assert sound["auto", True] >= 2, sound
+    assert sound["whole frame", True] >= 3 and sound["whole frame", True] > sound["whole frame", False], sound
+    assert sound["whole frame, size=auto", True] >= 2, sound
+    # Cropped to the objects, both Primesense frames' top grasps land on the object's mask.
+    assert sound["roi=auto", True] >= sound["whole frame", True] and sound["roi=auto", False] >= 3, sound
+    primesense = [v for _, v, _ in results["roi=auto", False] if v.by_mask]
+    assert len(primesense) == 2 and all(v.on_object for v in primesense), primesense
     # A sound top grasp with the checks on is one that passed them: a frame with no passing candidate has none.
-    for size in ("fixed", "auto"):
-        for (_, verdict, _), count in zip(results[size, True], passing[size]):
+    for view in VIEWS:
+        for (_, verdict, _), count in zip(results[view, True], passing[view]):
             assert count > 0 or not verdict.sound
 
 

@@ -19,6 +19,7 @@ from robot import cli  # noqa: E402
 from robot.bag import FramePair, pair_frames  # noqa: E402
 from robot.node import PARAMETERS, detection_options  # noqa: E402
 from robot.ros_messages import colour_image, depth_image, gripper_lines  # noqa: E402
+from service.schemas import GraspOptions  # noqa: E402
 from tests.support.rosbag import (FRAME_ID, T, TYPESTORE, frames, image_message, read_output,  # noqa: E402, F401
                                   write_bag)
 
@@ -112,6 +113,9 @@ def test_the_node_module_imports_without_ros_and_maps_its_parameters():
     options = detection_options({**PARAMETERS, "roi": "100,80,300,300", "gripper_max_opening": 0.06, "top_k": 2})
     assert options == {"top_k": 2, "size": 224, "checks": True, "roi": "100,80,300,300", "gripper_max_opening": 0.06}
     assert detection_options(PARAMETERS)["roi"] is None  # "" keeps the default ROI
+    assert detection_options({**PARAMETERS, "roi": "auto", "size": "native"}) == \
+        {"top_k": 3, "size": "native", "checks": True, "roi": "auto"}
+    assert GraspOptions(**detection_options({**PARAMETERS, "size": " 320 "})).size == 320
 
 
 def test_a_bag_with_unsupported_images_says_so_and_leaves_no_output(frames, tmp_path, capsys):

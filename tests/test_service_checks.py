@@ -3,6 +3,7 @@ and no grasp centre on the image border or the padding. The controlled model (te
 puts a Q blob on every bright disc, opening 30 network pixels at 30 degrees."""
 from __future__ import annotations
 
+import base64
 import math
 
 import cv2
@@ -193,3 +194,37 @@ def test_absurd_depths_are_served_not_a_server_error(client, blocked_scene):
     files = {"rgb": ("rgb", png(rgb)), "depth": ("depth.tiff", cv2.imencode(".tiff", huge)[1].tobytes())}
     response = client.post("/grasp", params={"roi": FULL, "size": 640, "maps": "none"}, files=files)
     assert response.status_code == 200, response.text
+
+
+def test_roi_auto_crops_to_the_objects_on_the_table(client):
+    # A brighter disc (higher Q) on a shelf running off the left border, a dimmer one on the table.
+    rgb, depth = scene([(40, 240, 220), (400, 240, 120)], boxes=[(0, 200, 80, 280, 0.70)])
+    cv2.circle(depth, (40, 240), 9, 0.65, -1)   # the shelf's disc stands on the shelf
+    whole = post(client, rgb, depth, roi=FULL, size="native", checks="false").json()
+    assert whole["roi"] == [0, 0, 640, 480] and whole["size"] == 640
+    assert round(whole["grasps"][0]["x"]) == 40
+    cropped = post(client, rgb, depth, roi="auto", size="native", checks="false").json()
+    x, y, w, h = cropped["roi"]
+    assert x < 391 and 409 < x + w and y < 231 and 249 < y + h and x > 80   # the table's disc, not the shelf
+    assert cropped["size"] == max(w, h)                                    # native: not resized
+    assert [round(g["x"]) for g in cropped["grasps"]] == [400]
+    # The JSON body takes it too; the explicit roi and size=native: the ROI's longer side.
+    body = {"rgb": base64.b64encode(png(rgb)).decode(), "depth": base64.b64encode(depth_png(depth)).decode(),
+            "roi": "auto", "size": "native", "maps": "none", "checks": False}
+    assert client.post("/grasp", json=body).json()["roi"] == cropped["roi"]
+    assert post(client, rgb, depth, roi="100,50,320,200", size="native").json()["size"] == 320
+
+
+def test_roi_auto_falls_back_to_the_whole_image(client):
+    rgb, depth = scene([])   # a bare table: nothing stands on it
+    result = post(client, rgb, depth, roi="auto", size=320).json()
+    assert result["roi"] == [0, 0, 640, 480] and result["size"] == 320
+
+
+@pytest.mark.parametrize("roi", ["automatic", "auto,1", "AUTO2", ""])
+def test_bad_roi_values_are_a_clear_422(client, blocked_scene, roi):
+    assert_parameter_error(post(client, *blocked_scene, roi=roi), "roi")
+
+
+def test_bad_size_names_are_a_clear_422(client, blocked_scene):
+    assert_parameter_error(post(client, *blocked_scene, size="natve"), "size")
