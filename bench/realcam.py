@@ -218,7 +218,7 @@ def main(argv=None) -> int:
                         help="Cornell images with cpos rectangles ('' to skip)")
     parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
                         help="contact sheet PNG to write")
-    parser.add_argument("--sheet-view", choices=VIEWS, default="whole frame",
+    parser.add_argument("--sheet-view", choices=VIEWS, default="roi=auto",
                         help="which view the sheet shows (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (0 = one per core)")
     parser.add_argument("--rotations", type=int, choices=ROTATION_CHOICES, default=1,

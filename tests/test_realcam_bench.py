@@ -2,8 +2,8 @@
 
 The bounds are loose versions of what the shipped model measured (docs/depth-checks.md): with the
 checks on, 5 of these 6 frames have a sound top grasp over the whole frame, 2 with them off; with
-roi=auto 5 and 3, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and 0); Cornell dev top-1 is 33 / 49
-with the checks on, 32 / 49 off.
+roi=auto 5 and 3, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and
+0). Cornell dev top-1 is 40 / 49 with the checks on and off.
 """
 from __future__ import annotations
 
