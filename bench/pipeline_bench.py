@@ -1,8 +1,9 @@
 """The service's pipeline stages, in process (no HTTP): the 640 x 480 scene as each kind of upload
 (PNG + 16-bit PNG depth, JPEG + 16-bit PNG depth, raw rgb8 + 16UC1 frames) through
 ``service.pipeline.handle_grasp`` (decode, preprocess, inference, postprocess as the pipeline
-itself times them), with and without the maps in the response and the depth checks, and with the
-four test-time rotations (``rotations=4``)."""
+itself times them), with and without the maps in the response and the depth checks, with the
+four test-time rotations (``rotations=4``), and with the ROI found around the objects
+(``roi=auto&size=native``)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -13,9 +14,11 @@ from service.runner import GraspRunner
 from service.schemas import MAPS_ENCODING, STAGES, GraspOptions
 from service.settings import Settings
 
-# (upload kind, maps, checks, rotations) of each row: the PNG pair as before, then the faster uploads.
-ROWS = (("png+png16", "none", True, 1), ("png+png16", MAPS_ENCODING, True, 1), ("jpeg+png16", "none", True, 1),
-        ("raw", "none", True, 1), ("raw", "none", False, 1), ("raw", "none", True, 4))
+# (upload kind, maps, checks, rotations, roi) of each row: the PNG pair as before, then the faster
+# uploads; roi None is the default (the centred 224 x 224 square at size 224).
+ROWS = (("png+png16", "none", True, 1, None), ("png+png16", MAPS_ENCODING, True, 1, None),
+        ("jpeg+png16", "none", True, 1, None), ("raw", "none", True, 1, None), ("raw", "none", False, 1, None),
+        ("raw", "none", True, 4, None), ("raw", "none", True, 1, "auto"))
 
 
 def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], threads: int, runs: int,
@@ -25,18 +28,21 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
     runner.warm_up()
     max_pixels = Settings().max_pixels
     results = []
-    for kind, maps, checks, rotations in ROWS:
+    for kind, maps, checks, rotations, roi in ROWS:
         rgb, depth, params = parts[kind]
-        options = GraspOptions(maps=maps, checks=checks, rotations=rotations, **params)
+        where = {"roi": roi, "size": "native"} if roi else {}
+        options = GraspOptions(maps=maps, checks=checks, rotations=rotations, **where, **params)
         stages: list[dict] = []
 
         def once():
             stages.append(handle_grasp(runner, rgb, depth, options, max_pixels).timing_ms.model_dump())
 
-        wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks} rotations={rotations}")
+        wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks} rotations={rotations} "
+                                              f"roi={roi or 'default'}")
         timed = stages[warmup:]
         results.append({
-            "input": kind, "maps": maps, "checks": checks, "rotations": rotations, "threads": threads,
+            "input": kind, "maps": maps, "checks": checks, "rotations": rotations, "roi": roi or "default",
+            "threads": threads,
             "wall": summarize(wall),
             "stages": {s: summarize([t[s] for t in timed]) for s in STAGES},
             "samples_ms": [round(v, 3) for v in wall],

@@ -43,10 +43,10 @@ def _checks(row: dict) -> str:
 
 
 def pipeline_table(results: list[dict]) -> str:
-    rows = [[r["input"], r["maps"], _checks(r), r.get("rotations", 1), r["threads"],
+    rows = [[r["input"], r["maps"], _checks(r), r.get("rotations", 1), r.get("roi", "default"), r["threads"],
              *(f"{r['stages'][s]['median_ms']:.2f}" for s in STAGES), f"{r['wall']['p90_ms']:.2f}",
              f"{r['wall']['p99_ms']:.2f}"] for r in results]
-    return _table(["input", "maps", "checks", "rotations", "threads", *STAGES[:-1], f"{STAGES[-1]} (median ms)", "p90 ms",
+    return _table(["input", "maps", "checks", "rotations", "roi", "threads", *STAGES[:-1], f"{STAGES[-1]} (median ms)", "p90 ms",
                    "p99 ms"], rows)
 
 
@@ -144,7 +144,8 @@ def plot(report: dict, path: Path) -> None:
     if report.get("pipeline"):
         panels.append(("Pipeline in process, 640 x 480 (ms)",
                        [(f"{r['input']}\n{r['maps'].split('-')[0]}, checks {_checks(r)}"
-                         f"{', rot ' + str(r['rotations']) if r.get('rotations', 1) > 1 else ''}", r["samples_ms"])
+                         f"{', rot ' + str(r['rotations']) if r.get('rotations', 1) > 1 else ''}"
+                         f"{', roi ' + r['roi'] if r.get('roi', 'default') != 'default' else ''}", r["samples_ms"])
                         for r in report["pipeline"]], False))
     if report.get("http"):
         panels.append(("HTTP end to end (ms)",

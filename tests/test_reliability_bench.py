@@ -60,12 +60,14 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
                                                                         ("cffgn", "pytorch-eager")}
     for row in report["model_only"]:
         assert row["batch1"]["n"] == 3 and row["batch1"]["median_ms"] > 0 and row["macs"] > 0
-    assert [(p["input"], p["maps"], p["checks"], p["rotations"]) for p in report["pipeline"]] == [
-        ("png+png16", "none", True, 1), ("png+png16", "float16-base64", True, 1), ("jpeg+png16", "none", True, 1),
-        ("raw", "none", True, 1), ("raw", "none", False, 1), ("raw", "none", True, 4)]
+    assert [(p["input"], p["maps"], p["checks"], p["rotations"], p["roi"]) for p in report["pipeline"]] == [
+        ("png+png16", "none", True, 1, "default"), ("png+png16", "float16-base64", True, 1, "default"),
+        ("jpeg+png16", "none", True, 1, "default"), ("raw", "none", True, 1, "default"),
+        ("raw", "none", False, 1, "default"), ("raw", "none", True, 4, "default"), ("raw", "none", True, 1, "auto")]
     for row in report["pipeline"]:
         assert row["stages"]["total"]["median_ms"] >= row["stages"]["inference"]["median_ms"] > 0
-    raw = {p["checks"]: p for p in report["pipeline"] if p["input"] == "raw" and p["rotations"] == 1}
+    raw = {p["checks"]: p for p in report["pipeline"]
+           if p["input"] == "raw" and p["rotations"] == 1 and p["roi"] == "default"}
     png = report["pipeline"][0]
     assert raw[True]["stages"]["decode"]["median_ms"] < png["stages"]["decode"]["median_ms"]
     runs = report["http"]["runs"]
