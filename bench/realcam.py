@@ -6,9 +6,11 @@ real Cornell images with the checks off and on.
 Everything runs through ``service.pipeline.predict_checked`` (the ONNX model through
 ``service.runner.GraspRunner``, the checks and the ranking exactly as POST /grasp does after decoding).
 
-Realcam frames (``--root``, the layout of /work/shared/data/realcam), three views (``VIEWS``): the
-whole frame at its own resolution (size=native), the whole frame at size=auto, and roi=auto (the
-square around the objects found in the depth, ``grasp.region``) at its own resolution.
+Realcam frames (``--root``, the layout of /work/shared/data/realcam), four views (``VIEWS``): the
+whole frame at its own resolution (size=native) and at size=auto, and roi=auto (the square around
+the objects found in the depth, ``grasp.region``) at its own resolution and at size=auto.
+``--resample F`` first resamples every frame (and its intrinsics) as a camera of F times the
+resolution would see it: what a fixed size costs on another camera.
 A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
 least 5 mm above the support plane fitted to the frame), its opening is one the gripper has, and
 both fingers can go down beside the object (``grasp.checks``). With the checks on, the ranker uses
@@ -51,7 +53,8 @@ from training.intervals import wilson_interval  # numpy only, no torch
 DEFAULT_REALCAM = Path("/work/shared/data/realcam")
 DEFAULT_CORNELL = Path("/work/shared/data/cornell-dev/01")
 # view name -> (roi, size) of POST /grasp; roi None = the whole frame
-VIEWS = {"whole frame": (None, "native"), "whole frame, size=auto": (None, "auto"), "roi=auto": ("auto", "native")}
+VIEWS = {"whole frame": (None, "native"), "whole frame, size=auto": (None, "auto"), "roi=auto": ("auto", "native"),
+         "roi=auto, size=auto": ("auto", "auto")}
 TILE = (200, 150)  # contact sheet tile, width x height (a sheet of about 2 MB)
 SHEET_COLUMNS = 4  # frames per row (each frame: checks off | checks on)
 
@@ -63,6 +66,19 @@ class Frame:
     depth: np.ndarray            # float32 metres
     intrinsics: Intrinsics
     mask: np.ndarray | None      # bool, True on objects
+
+
+def resampled(frame: Frame, factor: float) -> Frame:
+    """The frame as a camera of ``factor`` times the resolution would see it (intrinsics scaled;
+    depth and mask by nearest neighbour, so no depth is invented)."""
+    height, width = frame.depth.shape
+    size = (max(1, round(width * factor)), max(1, round(height * factor)))
+    k = frame.intrinsics
+    mask = None if frame.mask is None else \
+        cv2.resize(frame.mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+    return Frame(frame.name, cv2.resize(frame.rgb, size, interpolation=cv2.INTER_LINEAR if factor > 1 else cv2.INTER_AREA),
+                 cv2.resize(frame.depth, size, interpolation=cv2.INTER_NEAREST),
+                 Intrinsics(k.fx * factor, k.fy * factor, k.cx * factor, k.cy * factor), mask)
 
 
 def read_frames(root: Path) -> list[Frame]:
@@ -218,19 +234,25 @@ def main(argv=None) -> int:
                         help="Cornell images with cpos rectangles ('' to skip)")
     parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
                         help="contact sheet PNG to write")
-    parser.add_argument("--sheet-view", choices=VIEWS, default="roi=auto",
+    parser.add_argument("--sheet-view", choices=VIEWS, default="roi=auto, size=auto",
                         help="which view the sheet shows (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (0 = one per core)")
+    parser.add_argument("--resample", type=float, default=1.0,
+                        help="resample the frames by this factor first, as from a camera of another resolution "
+                             "(0.25-4; default 1)")
     parser.add_argument("--rotations", type=int, choices=ROTATION_CHOICES, default=1,
                         help="average the maps over this many quarter turns of the input (POST /grasp's rotations)")
     args = parser.parse_args(argv)
+    if not 0.25 <= args.resample <= 4:
+        parser.error(f"--resample must be within 0.25-4, got {args.resample}")
 
     runner = GraspRunner(args.model, threads=args.threads)
     runner.warm_up()
     gripper = Gripper()
-    frames = read_frames(args.root)
+    frames = [resampled(f, args.resample) if args.resample != 1 else f for f in read_frames(args.root)]
     realcam, passing = run_realcam(runner, frames, gripper, args.rotations)
-    print(f"## Real camera frames ({len(frames)}, {args.root}), model {args.model}, rotations {args.rotations}\n")
+    print(f"## Real camera frames ({len(frames)}, {args.root}{f', resampled x {args.resample}' if args.resample != 1 else ''}), "
+          f"model {args.model}, rotations {args.rotations}\n")
     print(realcam_table(realcam, passing))
     args.sheet.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_view), cv2.COLOR_RGB2BGR))

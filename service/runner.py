@@ -35,9 +35,10 @@ from grasp.rectangle import Grasp
 from grasp.rotations import average, turned, turns_for, unturned
 
 EDGE_MARGIN = 8  # network pixels at CROP_SIZE where no grasp centre may lie (see the module docstring)
-# Training crops are 224 x 224 at native resolution of Cornell-like images (fx ~ 580 px, objects at
-# ~1.0-1.2 m): about 500 pixels per metre at the objects.
-TRAINING_PIXELS_PER_METRE = 500.0
+# The shipped model's training views: synthetic Cornell-style cameras (fx 540-620 px, the objects
+# 0.7-1.25 m away: about 595 px/m, the median) zoomed by the augmentation's 85 % crop (1 / 0.85):
+# about 700 px/m at the objects (tests/test_synthetic.py recomputes it from the generator).
+TRAINING_PIXELS_PER_METRE = 700.0
 
 
 class PredictionError(ValueError):

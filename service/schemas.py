@@ -87,7 +87,7 @@ class GraspOptions(BaseModel):
         description="The ROI's longer side is scaled to this many pixels (aspect kept). 'native': the ROI at the "
                     "image's own resolution, not resized (scaled down only where its longer side exceeds the "
                     "largest size). 'auto' (needs the intrinsics): the size at which the ROI's median depth has "
-                    "the ~500 pixels per metre the network was trained at, a multiple of 32 within the limits.")
+                    "the ~700 pixels per metre the network was trained at, a multiple of 32 within the limits.")
     top_k: int = Field(1, ge=1, le=50, description="How many grasps to return at most, best first.")
     maps: MapsChoice = Field(
         MAPS_ENCODING, description="'none' to leave the maps out of the response.")

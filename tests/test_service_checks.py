@@ -137,9 +137,9 @@ def test_bad_checks_flag_and_size_auto_without_intrinsics(client, blocked_scene)
 
 
 def test_size_auto_gives_the_training_pixels_per_metre(client, blocked_scene):
-    # 640 px wide ROI, median depth 0.8 m, fx 600: 0.8 / 600 m per pixel * 640 px * 500 px/m = 427 -> 416.
+    # 640 px wide ROI, median depth 0.8 m, fx 600: 0.8 / 600 m per pixel * 640 px * 700 px/m = 597 -> 608.
     result = post(client, *blocked_scene, roi=FULL, size="auto", fx=600, fy=600, cx=320, cy=240).json()
-    assert result["size"] == 416
+    assert result["size"] == 608
     assert post(client, *blocked_scene, roi=FULL, size="auto", fx=6, fy=6, cx=320, cy=240).json()["size"] == 2048
     assert post(client, *blocked_scene, roi=FULL, size=320).json()["size"] == 320
 

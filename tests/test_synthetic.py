@@ -169,3 +169,16 @@ def test_cli_writes_scenes_contact_sheet_and_progress(tmp_path):
     assert len(CornellDataset(tmp_path / "data")) == 2
     image = read_rgb(sheet)
     assert image.shape[0] > 200 and image.shape[1] > 3 * 300
+
+
+def test_the_services_training_scale_is_the_generators():
+    """size=auto scales to ``TRAINING_PIXELS_PER_METRE``: the pixels per metre of the training views,
+    i.e. the Cornell-style cameras' fx over their distance to the objects, zoomed by the 85 % crop."""
+    from service.runner import TRAINING_PIXELS_PER_METRE
+    from training.data.augment import AugmentConfig
+    from training.synthetic.scene import _sample_camera
+
+    rng = np.random.default_rng(0)
+    cameras = [_sample_camera(rng, "cornell", 640, 480) for _ in range(2000)]
+    seen = [c.fx / np.linalg.norm(c.centre) / AugmentConfig().crop_fraction for c in cameras]  # objects at the origin
+    assert abs(np.median(seen) / TRAINING_PIXELS_PER_METRE - 1) < 0.05, np.median(seen)
