@@ -171,8 +171,8 @@ def bag(args) -> int:
         raise UsageError(f"{args.output} exists: cffgn bag writes a new bag")
     try:
         summary = detect_bag(args.input, args.output, _detector(args.model), color=args.color, depth=args.depth,
-                             info=args.info, top_k=args.top_k, roi=args.roi, tolerance_s=args.tolerance_ms / 1000,
-                             depth_scale=args.depth_scale)
+                             info=args.info, top_k=args.top_k, roi=args.roi, size=args.size,
+                             tolerance_s=args.tolerance_ms / 1000, depth_scale=args.depth_scale)
     except ValueError as error:
         raise UsageError(str(error)) from None
     print(summary)
@@ -184,6 +184,9 @@ def _model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roi", help="x,y,w,h in pixels, or auto: around the objects found in the depth "
                                       "(default: the centred 224 x 224 square)")
     parser.add_argument("--top-k", type=int, default=1, help="grasps per frame, best first (default 1)")
+    parser.add_argument("--size", help="the ROI's longer side at the network, a multiple of 32, native (the "
+                                       "ROI's own resolution) or auto (by the intrinsics; with --roi auto, for "
+                                       "whole frames)")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -208,8 +211,6 @@ def parser() -> argparse.ArgumentParser:
     predict_parser.add_argument("--camera-info", type=Path, metavar="FILE",
                                 help="ROS camera_info YAML/JSON, RealSense intrinsics JSON or {fx, fy, cx, cy} JSON")
     _model_options(predict_parser)
-    predict_parser.add_argument("--size", help="the ROI's longer side at the network, a multiple of 32, native (the "
-                                                          "ROI's own resolution) or auto (needs the intrinsics)")
     predict_parser.add_argument("--depth-scale", type=float, help="metres per unit of integer depth (default 0.001)")
     predict_parser.add_argument("--camera-to-base", help="16 comma-separated numbers, row-major 4 x 4")
     predict_parser.add_argument("--no-checks", dest="checks", action="store_false",

@@ -24,9 +24,11 @@ PARAMETERS = {
     "info_topic": "/camera/color/camera_info",
     "model": "",
     "top_k": 3,
-    "roi": "",                     # x,y,w,h in pixels or "auto"; "" = the centred 224 x 224 square
-    "size": "224",                 # the ROI's longer side at the network, "native" or "auto" (a string
-                                   # parameter, so that all three can be set)
+    # A camera stream sends whole frames: by default the network sees the square around the objects
+    # found in the depth, scaled by the camera_info's intrinsics to the training views' pixels per metre.
+    "roi": "auto",                 # x,y,w,h in pixels or "auto"; "" = the centred 224 x 224 square
+    "size": "auto",                # the ROI's longer side at the network (e.g. "224"), "native" or "auto"
+                                   # (a string parameter, so that all three can be set)
     "depth_scale": 0.001,          # metres per unit of 16UC1 depth (REP 118: millimetres)
     "checks": True,
     "gripper_max_opening": 0.0,    # metres

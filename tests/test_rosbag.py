@@ -23,10 +23,10 @@ from service.schemas import GraspOptions  # noqa: E402
 from tests.support.rosbag import (FRAME_ID, T, TYPESTORE, frames, image_message, read_output,  # noqa: E402, F401
                                   write_bag)
 
-def predicted_poses(frame, capsys) -> list[list[float]]:
+def predicted_poses(frame, capsys, *options: str) -> list[list[float]]:
     """`cffgn predict --json` on the frame's files: each grasp's camera position and quaternion."""
     code = cli.main(["predict", str(frame["rgb_file"]), str(frame["depth_file"]), "--camera-info",
-                     str(frame["meta_file"]), "--top-k", "3", "--json"])
+                     str(frame["meta_file"]), "--top-k", "3", "--json", *options])
     out = capsys.readouterr().out
     assert code == 0, out
     return [g["camera"]["position"] + g["camera"]["quaternion"] for g in json.loads(out)["grasps"] if g["camera"]]
@@ -56,6 +56,22 @@ def test_bag_poses_are_those_of_cffgn_predict_on_the_same_frames(frames, storage
         assert markers.markers[0].action == 3  # DELETEALL, then one LINE_LIST per grasp
         assert [m.action for m in markers.markers[1:]] == [0] * len(got)
         assert markers.markers[1].pose.position.z == pytest.approx(got[0][2])
+
+
+def test_bag_takes_the_roi_and_size_of_cffgn_predict(frames, tmp_path, capsys):
+    options = ("--roi", "auto", "--size", "auto")
+    write_bag(tmp_path / "in", frames[:1], StoragePlugin.SQLITE3)
+    code = cli.main(["bag", str(tmp_path / "in"), str(tmp_path / "out"), "--color", "/camera/color/image_raw",
+                     "--depth", "/camera/aligned_depth_to_color/image_raw", "--info", "/camera/color/camera_info",
+                     "--top-k", "3", *options])
+    assert code == 0, capsys.readouterr().err
+    capsys.readouterr()
+    poses = read_output(tmp_path / "out")["/cffgn/grasps"][0].poses
+    got = [[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+            p.orientation.w] for p in poses]
+    expected = predicted_poses(frames[0], capsys, *options)
+    assert expected != predicted_poses(frames[0], capsys)  # the options change the answer
+    np.testing.assert_allclose(got, expected, atol=1e-6)
 
 
 def test_bag_with_a_missing_topic_says_which(frames, tmp_path, capsys):
@@ -110,11 +126,11 @@ def test_gripper_marker_lines_span_the_opening_and_the_jaws():
 def test_the_node_module_imports_without_ros_and_maps_its_parameters():
     probe = "import sys, robot.node; assert 'rclpy' not in sys.modules and 'message_filters' not in sys.modules"
     assert subprocess.run([sys.executable, "-c", probe], cwd=REPO_ROOT).returncode == 0
-    options = detection_options({**PARAMETERS, "roi": "100,80,300,300", "gripper_max_opening": 0.06, "top_k": 2})
+    options = detection_options({**PARAMETERS, "roi": "100,80,300,300", "size": "224", "gripper_max_opening": 0.06,
+                                 "top_k": 2})
     assert options == {"top_k": 2, "size": 224, "checks": True, "roi": "100,80,300,300", "gripper_max_opening": 0.06}
-    assert detection_options(PARAMETERS)["roi"] is None  # "" keeps the default ROI
-    assert detection_options({**PARAMETERS, "roi": "auto", "size": "native"}) == \
-        {"top_k": 3, "size": "native", "checks": True, "roi": "auto"}
+    assert detection_options(PARAMETERS) == {"top_k": 3, "size": "auto", "checks": True, "roi": "auto"}
+    assert detection_options({**PARAMETERS, "roi": ""})["roi"] is None  # "": the service's default ROI
     assert GraspOptions(**detection_options({**PARAMETERS, "size": " 320 "})).size == 320
 
 
