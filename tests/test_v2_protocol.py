@@ -159,13 +159,13 @@ def test_the_grasps_model_answers_what_post_grasp_answers(server, client):
         got = result.as_numpy("grasps")
         assert got.shape == (len(expected), 6)
         np.testing.assert_allclose(got, [[g[c] for c in columns] for g in expected], rtol=1e-6, atol=1e-5)
-    # Depth in metres (FP32), a ROI and the test-time rotations as /grasp takes them.
-    for rotations in (1, 4):
+    # Depth in metres (FP32), a ROI, the test-time rotations and roi=auto as /grasp takes them.
+    for where in ({"roi": "48,8,224,224", "rotations": 1}, {"roi": "48,8,224,224", "rotations": 4},
+                  {"roi": "auto", "size": "native", "rotations": 1}):
         metres = client.infer("cffgn-grasps", _frame_inputs(rgb, depth.astype(np.float32) * np.float32(0.001)),
-                              parameters={"top_k": 2, "roi": "48,8,224,224", "checks": False, "rotations": rotations})
+                              parameters={"top_k": 2, "checks": False, **where})
         plain = httpx.post(server.url + "/grasp", files={"rgb": ("rgb.png", rgb_png), "depth": ("depth.png", depth_png)},
-                           params={"top_k": 2, "roi": "48,8,224,224", "checks": "false", "maps": "none",
-                                   "rotations": rotations}).json()["grasps"]
+                           params={"top_k": 2, "checks": "false", "maps": "none", **where}).json()["grasps"]
         np.testing.assert_allclose(metres.as_numpy("grasps"), [[g[c] for c in columns] for g in plain],
                                    rtol=1e-6, atol=1e-5)
 
