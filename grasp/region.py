@@ -4,7 +4,9 @@ A whole camera frame shows more than the objects: the table's edges, shelves, th
 The network's strongest peaks often sit on those (strong edges it never saw in its training views,
 which are centred on the objects), so the service can crop to the objects first (``roi=auto``):
 
-1. fit the support plane to the whole frame (``grasp.checks.fit_support``);
+1. fit the support plane to the whole frame (``grasp.checks.fit_support``), and work on the frame
+   reduced to at most ``REGION_WORK_SIDE`` pixels on its longer side (nearest neighbour), so that
+   time and memory stay those of a VGA frame whatever the camera;
 2. mark the valid pixels standing at least ``REGION_MIN_HEIGHT`` above it, and open the mask
    (a ``REGION_OPENING``-pixel square) to drop sensor speckle;
 3. keep the connected blobs of at least ``REGION_MIN_AREA`` of the frame that do not touch the
@@ -32,7 +34,8 @@ REGION_MIN_HEIGHT = 0.01     # metres above the support plane
 REGION_OPENING = 5           # pixels, side of the opening's square (speckle smaller than this is dropped)
 REGION_MIN_AREA = 5e-4       # of the frame's pixels, for a blob to count as an object (154 at 640 x 480)
 REGION_MARGIN = 0.5          # the box grows by this share of its side (a quarter on each side)
-REGION_MIN_SIDE = 96         # pixels: a small object keeps some table around it
+REGION_MIN_SIDE = 96         # pixels of the image as sent: a small object keeps some table around it
+REGION_WORK_SIDE = 640       # pixels, the longer side of the frame the mask is made on (at most)
 
 
 def object_mask(depth: np.ndarray, plane: SupportPlane) -> np.ndarray:
@@ -50,16 +53,20 @@ def object_region(depth) -> tuple[int, int, int, int] | None:
     if d.ndim != 2:
         raise ValueError(f"depth must be a 2-D H x W array, got shape {d.shape}")
     height, width = d.shape
-    plane = fit_support(d)
+    factor = min(1.0, REGION_WORK_SIDE / max(height, width))
+    small = d if factor == 1.0 else cv2.resize(d, (max(1, round(width * factor)), max(1, round(height * factor))),
+                                               interpolation=cv2.INTER_NEAREST)
+    plane = fit_support(small)
     if plane is None:
         return None
-    count, _, stats, _ = cv2.connectedComponentsWithStats(object_mask(d, plane), connectivity=8)
+    rows, cols = small.shape
+    _, _, stats, _ = cv2.connectedComponentsWithStats(object_mask(small, plane), connectivity=8)
     boxes = [(x, y, x + w, y + h) for x, y, w, h, area in stats[1:]
-             if area >= REGION_MIN_AREA * width * height
-             and x > 0 and y > 0 and x + w < width and y + h < height]
+             if area >= REGION_MIN_AREA * rows * cols
+             and x > 0 and y > 0 and x + w < cols and y + h < rows]
     if not boxes:
         return None
-    corners = np.array(boxes)
+    corners = np.array(boxes) / np.array([cols / width, rows / height] * 2)  # back to the image's pixels
     left, top = corners[:, :2].min(axis=0)
     right, bottom = corners[:, 2:].max(axis=0)
     side = max(right - left, bottom - top) * (1 + REGION_MARGIN)

@@ -88,3 +88,20 @@ def test_the_box_covers_everything_when_the_objects_span_the_frame():
 def test_a_depth_that_is_not_an_image_is_refused():
     with pytest.raises(ValueError, match="2-D"):
         object_region(np.zeros((4, 4, 3), np.float32))
+
+
+def test_a_large_frame_gives_the_same_box_scaled_and_little_memory():
+    import tracemalloc
+
+    import cv2
+
+    depth = table_depth(10.0)
+    add_box(depth, 260, 200, 340, 240, 0.04)
+    small = object_region(depth)
+    large_depth = cv2.resize(depth, (SHAPE[1] * 4, SHAPE[0] * 4), interpolation=cv2.INTER_NEAREST)
+    tracemalloc.start()
+    large = object_region(large_depth)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert np.allclose(large, np.array(small) * 4, atol=6), (large, small)
+    assert peak < 20e6, peak   # a VGA-sized working copy, not 16 x the frame (the frame alone is 19.7 MB)

@@ -228,3 +228,14 @@ def test_bad_roi_values_are_a_clear_422(client, blocked_scene, roi):
 
 def test_bad_size_names_are_a_clear_422(client, blocked_scene):
     assert_parameter_error(post(client, *blocked_scene, size="natve"), "size")
+
+
+def test_roi_auto_on_absurd_or_missing_depth_is_served_or_a_clear_422(client, blocked_scene):
+    rgb, depth = blocked_scene
+    for bad in (depth * 1e37, np.full_like(depth, 1e-30)):
+        files = {"rgb": ("rgb", png(rgb)), "depth": ("depth.tiff", cv2.imencode(".tiff", bad.astype(np.float32))[1].tobytes())}
+        response = client.post("/grasp", params={"roi": "auto", "size": "native", "maps": "none"}, files=files)
+        assert response.status_code == 200, response.text
+    holes = np.zeros_like(depth)
+    response = post(client, rgb, holes, roi="auto", size="native")
+    assert response.status_code == 422 and response.json()["error"] == "no_valid_depth", response.text
