@@ -98,11 +98,14 @@ def request_roi(options: GraspOptions, depth: np.ndarray) -> Roi:
 def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options: GraspOptions,
                     gripper: Gripper) -> CheckedPrediction:
     """Prediction, checks and ranking of one request on decoded images (what /grasp does after decoding)."""
+    start = time.perf_counter()
     roi = request_roi(options, depth)
     size = network_size(options, roi, depth)
+    choosing_ms = (time.perf_counter() - start) * 1000  # roi=auto's box and size=auto: preprocessing
     candidates = max(options.top_k, CHECK_CANDIDATES) if options.checks else options.top_k
     prediction = runner.predict(rgb, depth, roi, size, candidates, with_maps=options.maps != "none",
                                 rotations=options.rotations)
+    prediction.timing_ms["preprocess"] += choosing_ms
     start = time.perf_counter()
     if options.checks:
         ranked: list[CheckedGrasp] = rank_grasps(prediction.grasps, depth, options.gripper(gripper),

@@ -207,6 +207,8 @@ def test_roi_auto_crops_to_the_objects_on_the_table(client):
     x, y, w, h = cropped["roi"]
     assert x < 391 and 409 < x + w and y < 231 and 249 < y + h and x > 80   # the table's disc, not the shelf
     assert cropped["size"] == max(w, h)                                    # native: not resized
+    timing = cropped["timing_ms"]   # finding the box counts as preprocessing: the stages add up
+    assert sum(timing[s] for s in ("decode", "preprocess", "inference", "postprocess")) >= 0.8 * timing["total"]
     assert [round(g["x"]) for g in cropped["grasps"]] == [400]
     # The JSON body takes it too; the explicit roi and size=native: the ROI's longer side.
     body = {"rgb": base64.b64encode(png(rgb)).decode(), "depth": base64.b64encode(depth_png(depth)).decode(),
