@@ -136,9 +136,8 @@ def detect_bag(source: Path, target: Path, detector, color: str, depth: str, inf
             for pair, colour_msg, depth_msg in _synchronised(reader, typestore, roles, pairs):
                 camera, info_frame = cameras[pair.info_stamp]
                 try:
-                    sized = {"size": size} if size is not None else {}
                     grasps = detect_frame(detector, colour_msg, depth_msg, camera, depth_scale, roi=roi,
-                                          top_k=top_k, **sized).grasps
+                                          top_k=top_k, size=size).grasps
                 except ServiceError as error:  # this frame only: it gets an empty PoseArray
                     grasps = []
                     rejected.append(f"{pair.colour_stamp}: {error.code}: {error.detail}")

@@ -34,6 +34,7 @@ def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_
     """
     model.eval()
     indices = list(range(len(dataset))) if indices is None else indices
+    turns = turns_for(rotations)
     results = []
     for start in range(0, len(indices), batch_size):
         chunk = indices[start : start + batch_size]
@@ -41,7 +42,6 @@ def evaluate_items(model: torch.nn.Module, dataset, device: torch.device, batch_
         inputs = [make_input(v.rgb, v.depth) for v in views]
         if change_input is not None:
             inputs = [change_input(a) for a in inputs]
-        turns = turns_for(rotations)
         per_turn = [to_maps(model(torch.stack([torch.from_numpy(turned(a, k)) for a in inputs]).to(device)))
                     for k in turns]
         maps = [average([unturned(turn[n], k) for k, turn in zip(turns, per_turn)]) for n in range(len(inputs))]
