@@ -273,7 +273,7 @@ class GraspRunner:
         timing["inference"] = (time.perf_counter() - start) * 1000
 
         start = time.perf_counter()
-        crop = GraspMaps(*(m[:shape[0], :shape[1]] for m in (raw.q, raw.cos2, raw.sin2, raw.width)))
+        crop = raw.cropped(*shape)
         min_distance = max(1, round(DECODE_MIN_DISTANCE * size / CROP_SIZE))
         band = edge_band(roi, depth.shape, shape, full.shape[1:], max(1, round(EDGE_MARGIN * size / CROP_SIZE)))
         # Peaks on the band's inner edge are dropped below: a few extra keep top_k filled.

@@ -114,7 +114,8 @@ class GraspOptions(BaseModel):
         1, examples=[1, 4],
         description="4: run the network on the ROI turned by 0, 90, 180 and 270 degrees and average its maps "
                     "(four network passes, about 4x the time; more correct top grasps on ROIs around the "
-                    "objects, not on whole frames: see the model card). "
+                    "objects, not on whole frames: see the model card); a grasp's quality is then the mean Q "
+                    "times how well the four views agree on its angle (1: all the same). "
                     "1: the ROI as it is.")
     checks: bool = Field(
         True, description="Check candidate grasps against the depth and the gripper and return those that pass "

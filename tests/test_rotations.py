@@ -57,6 +57,48 @@ def test_a_model_blind_to_orientation_averages_its_angle_away():
     np.testing.assert_allclose(merged.q, blob, atol=1e-6)
     np.testing.assert_allclose(merged.width, 0.2, atol=1e-6)
     assert np.abs(merged.cos2).max() < 1e-6 and np.abs(merged.sin2).max() < 1e-6
+    assert merged.agreement.max() < 1e-5  # the views dispute the angle everywhere
+    assert constant.agreement is None  # one view: nothing to agree on
+
+
+def test_views_that_turn_with_the_image_agree_on_the_angle():
+    shape = (64, 64)
+    views = [unturned(targets_turned(GRASPS, shape, k), k) for k in turns_for(4)]
+    merged = average(views)
+    inside = draw_targets(GRASPS, shape).q > 0.5
+    assert merged.agreement.shape == shape and np.median(merged.agreement[inside]) > 0.999
+    assert 0.0 <= merged.agreement.min() and merged.agreement.max() <= 1.0
+
+
+def two_blobs(disputed_q: float, agreed_q: float) -> list[GraspMaps]:
+    """Four views of two square blobs: on the left one the views' angles alternate between 0 and
+    90 degrees (they cancel), on the right one all four say 45 degrees."""
+    q = np.zeros((48, 96), np.float32)
+    q[16:32, 8:24], q[16:32, 64:80] = disputed_q, agreed_q
+    views = []
+    for k in range(4):
+        cos2 = np.zeros_like(q)
+        cos2[:, :48] = 1.0 if k % 2 == 0 else -1.0  # 2 * 0 deg / 2 * 90 deg
+        sin2 = np.zeros_like(q)
+        sin2[:, 48:] = 1.0  # 2 * 45 deg
+        views.append(GraspMaps(q, cos2, sin2, np.full_like(q, 0.2)))
+    return views
+
+
+def test_decode_ranks_averaged_views_by_q_times_their_agreement():
+    merged = average(two_blobs(disputed_q=0.9, agreed_q=0.7))
+    best, second = decode(merged, top_k=2)
+    assert best.x > 48 and best.quality == pytest.approx(0.7, abs=0.02)  # the agreed blob wins
+    assert math.degrees(best.angle) == pytest.approx(45.0, abs=1.0)
+    assert second.x < 48 and second.quality < 0.1  # 0.9 x (near) no agreement
+    # Without the agreement (one view's maps), the higher Q comes first as always.
+    plain = decode(GraspMaps(merged.q, merged.cos2, merged.sin2, merged.width), top_k=2)
+    assert plain[0].x < 48 and plain[0].quality == pytest.approx(0.9, abs=0.02)
+    # The crop a runner makes keeps the agreement with the maps.
+    cropped = merged.cropped(40, 90)
+    assert cropped.shape == (40, 90) and cropped.agreement.shape == (40, 90)
+    with pytest.raises(ValueError, match="agreement"):
+        GraspMaps(merged.q, merged.cos2, merged.sin2, merged.width, agreement=np.ones((3, 3)))
 
 
 def test_turned_inputs_and_choices():

@@ -62,12 +62,13 @@ def test_it_grasps_synthetic_scenes_it_never_saw(tmp_path, capsys):
     assert result["n"] == 12 and result["accuracy"] >= 0.5
 
 
-@pytest.mark.parametrize("rotations, at_least", [(1, 36), (4, 41)])
+@pytest.mark.parametrize("rotations, at_least", [(1, 36), (4, 42)])
 def test_real_cornell_development_set(sample_data, capsys, rotations, at_least):
     # The 49 real images of 12 objects that chose the shipped epoch (never trained on). Measured:
     # 40 of 49 (81.6 %); the model before the depth-tilt stage scored 32 of 49, and the bound
     # sits between them, so a regression to it fails here. With the four quarter turns averaged:
-    # 43 of 49; the bound is above the plain 40, so turns that stopped helping fail here.
+    # 44 of 49 (ranked by Q x the turns' agreement on the angle; 43 by Q alone); the bound is above
+    # the plain 40, so turns that stopped helping fail here.
     dev = sample_data / "cornell-dev"
     if not dev.is_dir():
         pytest.skip(f"{dev} is not there")
