@@ -33,9 +33,10 @@ FAST_RUNS = (("raw", "none", True, (1, 4)), ("raw", "none", False, (1, 4)), ("jp
 
 
 def grasp_request(rgb: bytes, depth: bytes, params: dict) -> dict:
-    """httpx keyword arguments of a multipart POST /grasp."""
+    """httpx keyword arguments of a multipart POST /grasp, one network pass (``rotations=1``: the
+    fast path the targets are about; the default, ``auto``, turns the default ROI four times)."""
     return {"files": {"rgb": ("rgb", rgb, "application/octet-stream"),
-                      "depth": ("depth", depth, "application/octet-stream")}, "params": params}
+                      "depth": ("depth", depth, "application/octet-stream")}, "params": {"rotations": "1", **params}}
 
 
 def v2_request(batch: np.ndarray) -> dict:

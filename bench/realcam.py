@@ -117,7 +117,7 @@ def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
                    and checks.fingers_clear is True)
 
 
-def frame_options(frame: Frame, view: str, checks: bool, rotations: int = 1) -> GraspOptions:
+def frame_options(frame: Frame, view: str, checks: bool, rotations: int | str = 1) -> GraspOptions:
     height, width = frame.depth.shape
     roi, size = VIEWS[view]
     k = frame.intrinsics
@@ -130,14 +130,16 @@ def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: G
     return (result.grasps[0][0] if result.grasps else None), result.size
 
 
-def candidates_passing(runner: GraspRunner, frame: Frame, view: str, gripper: Gripper, rotations: int = 1) -> int:
+def candidates_passing(runner: GraspRunner, frame: Frame, view: str, gripper: Gripper,
+                       rotations: int | str = 1) -> int:
     """How many of the checked candidates pass every check (0: the checks can only fall back on Q)."""
     options = frame_options(frame, view, True, rotations).model_copy(update={"top_k": CHECK_CANDIDATES})
     result = predict_checked(runner, frame.rgb, frame.depth, options, gripper)
     return sum(checks.passed for _, checks in result.grasps)
 
 
-def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper, rotations: int = 1) -> tuple[dict, dict]:
+def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper,
+                rotations: int | str = 1) -> tuple[dict, dict]:
     """``{(view, checks): [(grasp, verdict, network size) per frame]}`` and
     ``{view: [candidates passing every check, per frame]}``."""
     results, passing = {}, {}
@@ -160,7 +162,8 @@ def cornell_roi(grasps, shape) -> str:
     return f"{int(-affine[0, 2])},{int(-affine[1, 2])},{CROP_SIZE},{CROP_SIZE}"
 
 
-def run_cornell(runner: GraspRunner, root: Path, gripper: Gripper, rotations: int = 1) -> dict[bool, list[bool]]:
+def run_cornell(runner: GraspRunner, root: Path, gripper: Gripper,
+                rotations: int | str = 1) -> dict[bool, list[bool]]:
     """``{checks: [top-1 success per image]}``."""
     from training.data.cornell import CornellDataset  # reads files only, no torch
 
@@ -240,9 +243,11 @@ def main(argv=None) -> int:
     parser.add_argument("--resample", type=float, default=1.0,
                         help="resample the frames by this factor first, as from a camera of another resolution "
                              "(0.25-4; default 1)")
-    parser.add_argument("--rotations", type=int, choices=ROTATION_CHOICES, default=1,
-                        help="average the maps over this many quarter turns of the input (POST /grasp's rotations)")
+    parser.add_argument("--rotations", choices=[*map(str, ROTATION_CHOICES), "auto"], default="auto",
+                        help="average the maps over this many quarter turns of the input, or auto (POST /grasp's "
+                             "rotations and its default: 4 for network inputs up to 256 x 256 pixels)")
     args = parser.parse_args(argv)
+    args.rotations = args.rotations if args.rotations == "auto" else int(args.rotations)
     if not 0.25 <= args.resample <= 4:
         parser.error(f"--resample must be within 0.25-4, got {args.resample}")
 

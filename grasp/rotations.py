@@ -23,6 +23,15 @@ from grasp.maps import MAP_NAMES, GraspMaps, smoothed_angle_vectors
 
 #: The choices a caller has: the input alone, or all four quarter turns.
 ROTATION_CHOICES = (1, 4)
+#: ``rotations="auto"`` turns inputs whose sides are at most this many network pixels, the scale of
+#: the training views (224): measured, the turns gain on such ROIs (a window around an object, the
+#: default centred square) and lose on whole camera frames, where they also cost 4x a large input.
+AUTO_ROTATIONS_MAX_SIDE = 256
+
+
+def auto_rotations(network_shape: tuple[int, int]) -> int:
+    """What ``rotations="auto"`` runs for a network input of ``(height, width)`` pixels: 4 or 1."""
+    return 4 if max(network_shape) <= AUTO_ROTATIONS_MAX_SIDE else 1
 
 
 def turns_for(rotations: int) -> tuple[int, ...]:

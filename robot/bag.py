@@ -109,9 +109,9 @@ def _synchronised(reader: Reader, typestore, roles: dict, pairs: list[FramePair]
 
 
 def detect_bag(source: Path, target: Path, detector, color: str, depth: str, info: str, top_k: int = 1,
-               roi=None, size=None, tolerance_s: float = 0.02, depth_scale: float = 0.001) -> str:
+               roi=None, size=None, tolerance_s: float = 0.02, depth_scale: float = 0.001, rotations=None) -> str:
     """Writes ``target``; returns a summary. ValueError for a bag that cannot be processed (and no ``target``).
-    ``roi`` and ``size``: POST /grasp's (None: its defaults)."""
+    ``roi``, ``size`` and ``rotations``: POST /grasp's (None: its defaults)."""
     typestore = get_typestore(Stores.ROS2_HUMBLE)
     new = rosbags_factory(typestore)
     try:
@@ -137,7 +137,7 @@ def detect_bag(source: Path, target: Path, detector, color: str, depth: str, inf
                 camera, info_frame = cameras[pair.info_stamp]
                 try:
                     grasps = detect_frame(detector, colour_msg, depth_msg, camera, depth_scale, roi=roi,
-                                          top_k=top_k, size=size).grasps
+                                          top_k=top_k, size=size, rotations=rotations).grasps
                 except ServiceError as error:  # this frame only: it gets an empty PoseArray
                     grasps = []
                     rejected.append(f"{pair.colour_stamp}: {error.code}: {error.detail}")

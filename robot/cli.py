@@ -114,7 +114,8 @@ def predict(args) -> int:
                 raise UsageError(f"no such file: {path}")
         folder, pairs = None, [(args.rgb, args.depth)]
     detector = _detector(args.model)
-    params = {"size": args.size, "depth_scale": args.depth_scale, "checks": args.checks,
+    params = {"size": args.size, "rotations": args.rotations, "depth_scale": args.depth_scale,
+              "checks": args.checks,
               "maps": "float16-base64" if args.maps else "none"}
     if folder is not None:
         from tqdm import tqdm
@@ -172,6 +173,7 @@ def bag(args) -> int:
     try:
         summary = detect_bag(args.input, args.output, _detector(args.model), color=args.color, depth=args.depth,
                              info=args.info, top_k=args.top_k, roi=args.roi, size=args.size,
+                             rotations=args.rotations,
                              tolerance_s=args.tolerance_ms / 1000, depth_scale=args.depth_scale)
     except ValueError as error:
         raise UsageError(str(error)) from None
@@ -187,6 +189,8 @@ def _model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", help="the ROI's longer side at the network, a multiple of 32, native (the "
                                        "ROI's own resolution) or auto (by the intrinsics; with --roi auto, for "
                                        "whole frames)")
+    parser.add_argument("--rotations", help="4: average the network over the ROI's four quarter turns, 1: one "
+                                            "pass, auto (default): 4 for inputs up to 256 x 256 pixels")
 
 
 def parser() -> argparse.ArgumentParser:

@@ -29,6 +29,7 @@ PARAMETERS = {
     "roi": "auto",                 # x,y,w,h in pixels or "auto"; "" = the centred 224 x 224 square
     "size": "auto",                # the ROI's longer side at the network (e.g. "224"), "native" or "auto"
                                    # (a string parameter, so that all three can be set)
+    "rotations": "auto",           # "1", "4" or "auto" (4 for network inputs up to 256 x 256 pixels)
     "depth_scale": 0.001,          # metres per unit of 16UC1 depth (REP 118: millimetres)
     "checks": True,
     "gripper_max_opening": 0.0,    # metres
@@ -51,16 +52,16 @@ def rclpy_factory(msgtype: str, **fields):
     return message_class(msgtype)(**fields)
 
 
-def _size(value) -> int | str:
-    """224 for "224"; "native" and "auto" as they are (GraspOptions says what is wrong with anything else)."""
+def _choice(value) -> int | str:
+    """224 for "224"; words ("native", "auto") as they are (GraspOptions says what is wrong with anything else)."""
     text = str(value).strip()
     return int(text) if text.isdigit() else text
 
 
 def detection_options(values: dict) -> dict:
     """The node's parameters as ``Detector.detect`` options."""
-    options = {"top_k": int(values["top_k"]), "size": _size(values["size"]), "checks": bool(values["checks"]),
-               "roi": values["roi"] or None}
+    options = {"top_k": int(values["top_k"]), "size": _choice(values["size"]), "checks": bool(values["checks"]),
+               "rotations": _choice(values["rotations"]), "roi": values["roi"] or None}
     options.update({name: float(values[name]) for name in GRIPPER if float(values[name]) > 0})
     return options
 

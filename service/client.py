@@ -330,6 +330,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                                       "(default: the centred 224 x 224 square)")
     parser.add_argument("--size", help="the ROI's longer side at the network (a multiple of 32), native (the "
                                        "ROI's own resolution) or auto (needs the intrinsics)")
+    parser.add_argument("--rotations", help="4: average the network over the ROI's four quarter turns, 1: one "
+                                            "pass, auto (the service's default): 4 for inputs up to 256 x 256 pixels")
     parser.add_argument("--top-k", type=int, default=1, help="grasps to return (default 1)")
     parser.add_argument("--depth-scale", type=float, help="metres per unit of integer depth (default 0.001)")
     for name in ("fx", "fy", "cx", "cy"):
@@ -347,7 +349,8 @@ def main(argv=None) -> int:
         if not path.is_file():
             print(f"error: no such file: {path}", file=sys.stderr)
             return 2
-    params = {"roi": args.roi, "size": args.size, "top_k": args.top_k, "depth_scale": args.depth_scale,
+    params = {"roi": args.roi, "size": args.size, "rotations": args.rotations, "top_k": args.top_k,
+              "depth_scale": args.depth_scale,
               "fx": args.fx, "fy": args.fy, "cx": args.cx, "cy": args.cy, "camera_to_base": args.camera_to_base,
               "maps": "none"}
     try:

@@ -171,6 +171,7 @@ def grasp_response(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opti
     timing["total"] = (time.perf_counter() - start) * 1000
     info = runner.info
     return GraspResponse(
-        grasps=results, roi=checked.roi.as_list(), size=checked.size, maps=maps, timing_ms=Timing(**timing),
+        grasps=results, roi=checked.roi.as_list(), size=checked.size, rotations=checked.prediction.rotations,
+        maps=maps, timing_ms=Timing(**timing),
         model=ModelSummary(name=info.name, version=info.version, sha256=info.sha256),
     )

@@ -32,7 +32,7 @@ from grasp.constants import CROP_SIZE, DECODE_MIN_DISTANCE, DECODE_THRESHOLD, SI
 from grasp.inputs import hole_mask, make_input
 from grasp.maps import MAP_NAMES, GraspMaps, SmoothedMaps, decode, smooth
 from grasp.rectangle import Grasp
-from grasp.rotations import average, turned, turns_for, unturned
+from grasp.rotations import auto_rotations, average, turned, turns_for, unturned
 
 EDGE_MARGIN = 8  # network pixels at CROP_SIZE where no grasp centre may lie (see the module docstring)
 # The shipped model's training views: synthetic Cornell-style cameras (fx 540-620 px, the objects
@@ -102,6 +102,7 @@ class Prediction:
     roi: Roi
     scale: tuple[float, float]  # network pixels per image pixel, (x, y)
     timing_ms: dict[str, float] = field(default_factory=dict)
+    rotations: int = 1  # the quarter turns the maps were averaged over (1 or 4)
 
 
 def network_shape(roi: Roi, size: int) -> tuple[int, int]:
@@ -236,9 +237,10 @@ class GraspRunner:
         return average(maps)
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray, roi: Roi, size: int, top_k: int = 1,
-                with_maps: bool = True, rotations: int = 1) -> Prediction:
+                with_maps: bool = True, rotations: int | str = 1) -> Prediction:
         """Grasps for ``rgb`` (uint8 H x W x 3) and ``depth`` (float32 metres) inside ``roi``, best first;
-        ``rotations`` 4 averages the maps over the input's four quarter turns (grasp.rotations)."""
+        ``rotations`` 4 averages the maps over the input's four quarter turns (grasp.rotations), "auto"
+        does so for inputs the size of the training views (``auto_rotations``)."""
         timing: dict[str, float] = {}
         start = time.perf_counter()
         rgb_crop = rgb[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
@@ -258,7 +260,10 @@ class GraspRunner:
                 f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs; the roi at size {size} "
                 f"gives {padded(shape[0])} x {padded(shape[1])} (choose roi and size to match)",
             )
-        if self.fixed_size and rotations > 1 and self.fixed_size[0] != self.fixed_size[1]:
+        square = not self.fixed_size or self.fixed_size[0] == self.fixed_size[1]
+        if rotations == "auto":
+            rotations = auto_rotations((padded(shape[0]), padded(shape[1]))) if square else 1
+        if rotations > 1 and not square:
             raise PredictionError(
                 "unsupported_rotations",
                 f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs, which a quarter turn "
@@ -284,4 +289,4 @@ class GraspRunner:
         grasps = [g.transformed(affine) for g in kept]  # only those returned: the transform is not free
         maps = smooth(crop) if with_maps else None
         timing["postprocess"] = (time.perf_counter() - start) * 1000
-        return Prediction(grasps=grasps, maps=maps, roi=roi, scale=scale, timing_ms=timing)
+        return Prediction(grasps=grasps, maps=maps, roi=roi, scale=scale, timing_ms=timing, rotations=rotations)

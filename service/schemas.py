@@ -11,7 +11,7 @@ from grasp.camera import check_rigid_transform
 from grasp.checks import Gripper
 from grasp.constants import DEFAULT_DEPTH_SCALE
 from grasp.imageio import RAW_DEPTH_ENCODINGS, RAW_RGB_ENCODINGS
-from grasp.rotations import turns_for
+from grasp.rotations import ROTATION_CHOICES
 from service.settings import gripper_field
 
 MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, or this encoding
@@ -110,13 +110,15 @@ class GraspOptions(BaseModel):
                           "depth_scale) or 32FC1 (float32 metres); needs width and height. Unset: a depth file.")
     width: int | None = Field(None, ge=1, le=1_000_000, description="Columns of the raw frame(s).")
     height: int | None = Field(None, ge=1, le=1_000_000, description="Rows of the raw frame(s).")
-    rotations: int = Field(
-        1, examples=[1, 4],
+    rotations: int | Literal["auto"] = Field(
+        "auto", examples=["auto", 1, 4],
         description="4: run the network on the ROI turned by 0, 90, 180 and 270 degrees and average its maps "
                     "(four network passes, about 4x the time; more correct top grasps on ROIs around the "
-                    "objects, not on whole frames: see the model card); a grasp's quality is then the mean Q "
+                    "objects, fewer on whole frames: see the model card); a grasp's quality is then the mean Q "
                     "times how well the four views agree on its angle (1: all the same). "
-                    "1: the ROI as it is.")
+                    "1: the ROI as it is, the fastest. 'auto': 4 where the network input is at most "
+                    "256 x 256 pixels (the default ROI, windows around objects), else 1. The response's "
+                    "rotations says which ran.")
     checks: bool = Field(
         True, description="Check candidate grasps against the depth and the gripper and return those that pass "
                           "first (see GraspResult.checks); false: the network's ranking alone.")
@@ -139,7 +141,8 @@ class GraspOptions(BaseModel):
     @field_validator("rotations")
     @classmethod
     def _rotations(cls, value):
-        turns_for(value)  # the one check of the choices (ValueError with the message)
+        if value != "auto" and value not in ROTATION_CHOICES:
+            raise ValueError(f"rotations must be one of {', '.join(map(str, ROTATION_CHOICES))} or auto, got {value!r}")
         return value
 
     @field_validator("camera_to_base")
@@ -282,6 +285,8 @@ class GraspResponse(BaseModel):
     roi: list[int] = Field(description="[x, y, w, h] the network saw, in pixels of the image as sent (the chosen "
                                        "one with roi=auto).")
     size: int = Field(description="The network size the ROI was scaled to (the chosen one with size=auto or native).")
+    rotations: int = Field(description="The quarter turns the maps were averaged over, 1 or 4 (the chosen one "
+                                       "with rotations=auto).")
     maps: MapsResult | None
     timing_ms: Timing
     model: ModelSummary

@@ -55,6 +55,9 @@ def test_predict_prints_what_post_grasp_answers(frame, capsys):
     assert served.status_code == 200, served.text
     assert offline["grasps"] and offline["maps"]["q"], "no grasp on a real frame"
     assert without_timing(offline) == without_timing(served.json())
+    assert offline["rotations"] == 4  # the default ROI, 224 x 224: rotations=auto turns it
+    code, out, err = run(capsys, "predict", frame / "rgb.png", frame / "depth.tiff", "--rotations", "1", "--json")
+    assert code == 0 and json.loads(out)["rotations"] == 1, err
 
 
 def test_predict_with_a_distorted_camera_moves_only_the_positions(frame, tmp_path, capsys):
@@ -131,6 +134,7 @@ def test_text_output(frame, capsys):
     (["--camera-info", "missing.yaml"], "no such camera file: missing.yaml"),
     (["--top-k", "0"], "top_k: Input should be greater than or equal to 1"),
     (["--roi", "1,2,3"], "roi: String should match pattern"),
+    (["--rotations", "2"], "rotations must be one of 1, 4 or auto, got 2"),
     (["--model", "missing.onnx"], "model file not found: missing.onnx"),
 ])
 def test_bad_arguments_exit_2_with_one_clear_line(frame, capsys, extra, message):

@@ -31,11 +31,13 @@ def client(server):  # noqa: F811 (the fixture imported above)
 
 def test_numpy_frames_give_typed_grasps_with_camera_and_base_poses(client, server):  # noqa: F811
     rgb, depth = disc_scene(centre=CENTRE)
-    grasps = client.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE)
+    # rotations=1: the controlled model's constant angle is blind to orientation, so the turns of
+    # rotations=auto would cancel it and leave a quality of 0 (tests/test_rotations.py).
+    grasps = client.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE, rotations=1)
     # This server takes raw frames (asked once, then kept): the numpy arrays went as bare pixels.
     assert client.raw is True and takes_raw_frames(httpx.get(f"{server}/openapi.json").json())
     with GraspClient(server, raw=False) as encoded:  # PNG and .npy, whatever the server also takes
-        assert encoded.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE) == grasps
+        assert encoded.detect(rgb, depth, camera=K, top_k=2, camera_to_base=CAMERA_TO_BASE, rotations=1) == grasps
     best = grasps[0]
     assert isinstance(best, GraspResult)
     assert math.hypot(best.x - CENTRE[0], best.y - CENTRE[1]) < 2.0 and 0 < best.quality <= 1
@@ -101,7 +103,7 @@ def test_a_missing_api_key_is_unauthorized(model_path):  # noqa: F811
             anonymous.detect(rgb, depth)
         assert (error.value.status, error.value.code) == (401, "unauthorized")
         with GraspClient(url, api_key="secret") as keyed:
-            assert keyed.detect(rgb, depth)[0].quality > 0
+            assert keyed.detect(rgb, depth, rotations=1)[0].quality > 0
 
 
 def test_the_async_client_answers_as_the_blocking_one(client, server):  # noqa: F811

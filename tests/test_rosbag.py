@@ -128,8 +128,11 @@ def test_the_node_module_imports_without_ros_and_maps_its_parameters():
     assert subprocess.run([sys.executable, "-c", probe], cwd=REPO_ROOT).returncode == 0
     options = detection_options({**PARAMETERS, "roi": "100,80,300,300", "size": "224", "gripper_max_opening": 0.06,
                                  "top_k": 2})
-    assert options == {"top_k": 2, "size": 224, "checks": True, "roi": "100,80,300,300", "gripper_max_opening": 0.06}
-    assert detection_options(PARAMETERS) == {"top_k": 3, "size": "auto", "checks": True, "roi": "auto"}
+    assert options == {"top_k": 2, "size": 224, "checks": True, "rotations": "auto", "roi": "100,80,300,300",
+                       "gripper_max_opening": 0.06}
+    assert detection_options(PARAMETERS) == {"top_k": 3, "size": "auto", "checks": True, "rotations": "auto",
+                                             "roi": "auto"}
+    assert GraspOptions(**detection_options({**PARAMETERS, "size": "224", "rotations": "4"})).rotations == 4
     assert detection_options({**PARAMETERS, "roi": ""})["roi"] is None  # "": the service's default ROI
     assert GraspOptions(**detection_options({**PARAMETERS, "size": " 320 "})).size == 320
 

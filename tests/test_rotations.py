@@ -10,7 +10,7 @@ import pytest
 
 from grasp.maps import GraspMaps, decode, draw_targets
 from grasp.rectangle import Grasp
-from grasp.rotations import average, turned, turns_for, unturned
+from grasp.rotations import AUTO_ROTATIONS_MAX_SIDE, auto_rotations, average, turned, turns_for, unturned
 
 SHIPPED_ONNX = Path(__file__).resolve().parents[1] / "models" / "cffgn-synthetic.onnx"
 GRASPS = [Grasp(40.3, 27.6, math.radians(25.0), 30.0, 12.0), Grasp(70.2, 44.1, math.radians(-70.0), 22.0, 9.0)]
@@ -140,3 +140,21 @@ def test_a_fixed_non_square_model_refuses_rotations(tmp_path):
     with pytest.raises(PredictionError, match="use rotations=1") as refused:
         runner.predict(rgb, depth, roi, 288, rotations=4)
     assert refused.value.code == "unsupported_rotations"
+    assert runner.predict(rgb, depth, roi, 288, rotations="auto").rotations == 1  # auto never asks for it
+
+
+def test_auto_turns_inputs_the_size_of_the_training_views_only():
+    from service.runner import GraspRunner, Roi
+    from tests.support.service import disc_scene
+
+    assert AUTO_ROTATIONS_MAX_SIDE == 256
+    assert [auto_rotations(s) for s in [(224, 224), (256, 192), (96, 96), (288, 224), (480, 640)]] == [4, 4, 4, 1, 1]
+    runner = GraspRunner(SHIPPED_ONNX, threads=1)
+    rgb, depth = disc_scene(centre=(330, 250))
+    window, frame = Roi(208, 128, 224, 224), Roi(0, 0, 640, 480)
+    for roi, size, expected in [(window, 224, 4), (frame, 256, 4), (frame, 288, 1), (frame, 640, 1)]:
+        assert runner.predict(rgb, depth, roi, size, top_k=3, rotations="auto").rotations == expected, (roi, size)
+    auto = runner.predict(rgb, depth, window, 224, top_k=3, rotations="auto")
+    assert auto.grasps == runner.predict(rgb, depth, window, 224, top_k=3, rotations=4).grasps
+    plain = runner.predict(rgb, depth, frame, 640, top_k=3, rotations="auto")
+    assert plain.grasps == runner.predict(rgb, depth, frame, 640, top_k=3, rotations=1).grasps

@@ -100,7 +100,8 @@ def test_json_body_with_base64_images(client, scene):
 @pytest.mark.parametrize("roi,size", [(ROI, SIZE), ("330,200,120,120", 96), ("250,100,300,280", 224), (None, 224)])
 def test_grasp_comes_back_in_the_pixels_of_the_image_as_sent(client, scene, roi, size):
     rgb, depth = scene
-    params = {"size": size} | ({"roi": roi} if roi else {})
+    # rotations=1: the controlled model's constant angle is blind to orientation (the turns cancel it).
+    params = {"size": size, "rotations": 1} | ({"roi": roi} if roi else {})
     if roi is None:  # the default ROI is the centred 224 x 224 square: move the disc into it
         rgb, depth = disc_scene(centre=(330, 250))
     response = post_files(client, png(rgb), depth_png(depth), **params)
@@ -134,6 +135,15 @@ def test_grasp_comes_back_in_the_pixels_of_the_image_as_sent(client, scene, roi,
     assert float(q.max()) == pytest.approx(best["quality"], abs=1e-3)
     assert np.allclose(decode_map(maps, "angle"), MODEL_ANGLE, atol=2e-3)
     assert np.allclose(decode_map(maps, "width"), best["length"], rtol=0.02)
+
+
+@pytest.mark.parametrize("params, turns", [({}, 4), ({"roi": "0,0,640,480", "size": 640}, 1),
+                                           ({"rotations": 1}, 1), ({"rotations": 4, "size": 320}, 4)])
+def test_the_response_says_which_rotations_ran(client, scene, params, turns):
+    rgb, depth = scene
+    response = post_files(client, png(rgb), depth_png(depth), maps="none", **params)
+    assert response.status_code == 200, response.text
+    assert response.json()["rotations"] == turns
 
 
 @pytest.mark.parametrize("roi,size", [("0,0,1,1", 64), ("10,0,3,480", 256), ("0,0,640,480", 32)])
