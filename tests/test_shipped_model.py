@@ -84,3 +84,29 @@ def test_real_samples_are_scored(sample_data, capsys):
                           "--root", str(sample_data / "cornell"), "--all", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["n"] == 2 and result["trained_on"] == ["cornell:data/synthetic"]
+
+
+@pytest.mark.parametrize("rotations, at_least", [(1, 23), ("auto", 34)])
+def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least):
+    # What a client gets posting the 49 development images with no ROI: the centred 224 x 224
+    # square, checks on. Measured: 27 of 49 in one pass, 38 with the default rotations=auto (four
+    # turns at this size); the bound on auto sits between them, so a default that stopped turning
+    # such windows fails here.
+    from grasp.checks import Gripper
+    from grasp.metric import grasp_success
+    from service.pipeline import predict_checked
+    from service.runner import GraspRunner
+    from service.schemas import GraspOptions
+    from training.data.cornell import CornellDataset
+
+    dev = sample_data / "cornell-dev" / "01"
+    if not dev.is_dir():
+        pytest.skip(f"{dev} is not there")
+    runner, images = GraspRunner(ONNX, threads=1), CornellDataset(dev)
+    correct = 0
+    for i in range(len(images)):
+        image = images[i]
+        result = predict_checked(runner, image.rgb, image.depth, GraspOptions(maps="none", rotations=rotations),
+                                 Gripper())
+        correct += bool(result.grasps) and grasp_success(result.grasps[0][0], image.grasps)
+    assert len(images) == 49 and correct >= at_least
