@@ -21,7 +21,7 @@ from grasp.rectangle import Grasp
 from grasp.region import object_region
 from service.errors import unprocessable
 from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decode_rgb
-from service.runner import GraspRunner, Prediction, Roi, auto_size
+from service.runner import GraspRunner, Prediction, Roi, auto_size, network_shape, padded
 from service.schemas import (MAX_SIZE, BasePose, CameraPose, GraspCheckResults, GraspOptions, GraspResponse,
                              GraspResult, MapsResult, ModelSummary, Timing)
 
@@ -95,12 +95,27 @@ def request_roi(options: GraspOptions, depth: np.ndarray) -> Roi:
     return roi
 
 
+def check_turns_fit(rotations, roi: Roi, size: int) -> None:
+    """``rotations=4`` runs the four turns as one batch: at most the pixels of one ``MAX_SIZE`` square,
+    the largest input the memory budget holds (measured, in one process: 2.0 GB peak for the four
+    turns of a 2048 x 2048 input against 0.7 GB for one). ``auto`` never turns so large an input."""
+    if rotations != 4:
+        return
+    height, width = (padded(side) for side in network_shape(roi, size))
+    if 4 * height * width > MAX_SIZE ** 2:
+        raise unprocessable("rotations_too_large",
+                            f"rotations=4 runs the network on four turns of the roi at once: at size {size} that "
+                            f"is 4 x {width} x {height} pixels, more than one {MAX_SIZE} x {MAX_SIZE} input; use a "
+                            f"size of at most {MAX_SIZE // 2} or rotations=1")
+
+
 def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options: GraspOptions,
                     gripper: Gripper) -> CheckedPrediction:
     """Prediction, checks and ranking of one request on decoded images (what /grasp does after decoding)."""
     start = time.perf_counter()
     roi = request_roi(options, depth)
     size = network_size(options, roi, depth)
+    check_turns_fit(options.rotations, roi, size)
     choosing_ms = (time.perf_counter() - start) * 1000  # roi=auto's box and size=auto: preprocessing
     candidates = max(options.top_k, CHECK_CANDIDATES) if options.checks else options.top_k
     prediction = runner.predict(rgb, depth, roi, size, candidates, with_maps=options.maps != "none",

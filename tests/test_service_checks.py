@@ -125,6 +125,15 @@ def test_rotations_keep_a_symmetric_blob_in_place(client):
     assert abs(a["x"] - b["x"]) < 0.5 and abs(a["y"] - b["y"]) < 0.5 and abs(a["x"] - 400) < 1.5
 
 
+def test_four_turns_of_an_input_larger_than_the_memory_budget_are_refused(client, blocked_scene):
+    # The four turns run as one batch: at most the pixels of one 2048 x 2048 input.
+    refused = post(client, *blocked_scene, rotations=4, size=1056)
+    assert refused.status_code == 422 and refused.json()["error"] == "rotations_too_large"
+    assert "size of at most 1024 or rotations=1" in refused.json()["detail"]
+    assert post(client, *blocked_scene, rotations=4, size=1024, maps="none").status_code == 200
+    assert post(client, *blocked_scene, size=2048, maps="none").json()["rotations"] == 1  # auto: one pass
+
+
 @pytest.mark.parametrize("value", ["2", "0", "8", "four", "4.5"])
 def test_bad_rotations_are_a_clear_422(client, blocked_scene, value):
     assert_parameter_error(post(client, *blocked_scene, rotations=value), "rotations")
