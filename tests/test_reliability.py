@@ -216,6 +216,8 @@ CORPUS = {
                              "headers": {"content-type": "application/json"}}, 422, "invalid_parameter"),
     "fx=fy=1e-310": ({MULTIPART: {"rgb": GOOD_RGB, "depth": GOOD_DEPTH},
                       "params": {"fx": "1e-310", "fy": "1e-310", "cx": 160, "cy": 120}}, 422, "invalid_parameter"),
+    "four turns beyond the memory budget": ({MULTIPART: {"rgb": GOOD_RGB, "depth": GOOD_DEPTH},
+                                             "params": {"rotations": 4, "size": 2048}}, 422, "rotations_too_large"),
 }
 
 
