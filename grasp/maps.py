@@ -13,9 +13,10 @@ cos / sin of twice the grasp angle, and ``width`` = opening in pixels / ``WIDTH_
   Each maximum is moved to the centroid of its summit (sub-pixel; see ``find_peaks``), so a
   returned grasp's smoothed Q is always within ``PEAK_TOLERANCE`` of its peak's.
   A decoded grasp's jaw size (``width``) is ``length / 2``.
-  Maps averaged over several views of the input (grasp.rotations) carry ``agreement``: how well
-  the views agree on the angle at each pixel. ``decode`` then finds the ``AGREEMENT_POOL`` best
-  peaks by Q and ranks them by Q times their agreement, which is the quality it returns.
+  Maps averaged over several views of the input (grasp.rotations) also hold the views' mean
+  angle-vector length, and so how well the views agree on the angle (``angle_agreement``).
+  ``decode`` then finds the ``AGREEMENT_POOL`` best peaks by Q and ranks them by Q times their
+  agreement, which is the quality it returns.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ from grasp.rectangle import Grasp
 MAP_NAMES = ("q", "cos2", "sin2", "width")
 #: Q values within this of a peak's value form its summit (see find_peaks).
 PEAK_TOLERANCE = 0.1
-#: Peaks (by Q) that ``decode`` ranks by Q x agreement when the maps carry one.
+#: Peaks (by Q) that ``decode`` ranks by Q x angle agreement where the maps are averaged over views.
 AGREEMENT_POOL = 10
 # Gaussian smoothing (pixels) of Q, of cos/sin (before atan2) and of the width map.
 Q_SIGMA, ANGLE_SIGMA, WIDTH_SIGMA = 2.0, 2.0, 1.0
@@ -42,19 +43,20 @@ Q_SIGMA, ANGLE_SIGMA, WIDTH_SIGMA = 2.0, 2.0, 1.0
 class GraspMaps:
     """The four grasp maps, float32 ``H x W`` each (converted on construction).
 
-    ``agreement`` (same shape, in [0, 1]) is set only on maps averaged over several views
-    (grasp.rotations.average): 1 where every view has the same angle, 0 where they cancel.
+    ``view_lengths`` (same shape) is set only on maps averaged over several views
+    (grasp.rotations.average): the mean length of the views' own ``(cos2, sin2)`` vectors, against
+    which the averaged vector's length says how well they agree on the angle (``angle_agreement``).
     """
 
     q: np.ndarray
     cos2: np.ndarray
     sin2: np.ndarray
     width: np.ndarray
-    agreement: np.ndarray | None = None
+    view_lengths: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         shape = None
-        for name in MAP_NAMES + (("agreement",) if self.agreement is not None else ()):
+        for name in MAP_NAMES + (("view_lengths",) if self.view_lengths is not None else ()):
             arr = np.asarray(getattr(self, name))
             if arr.ndim != 2:
                 raise ValueError(f"GraspMaps.{name} must be 2-D (H x W), got shape {arr.shape}")
@@ -84,9 +86,9 @@ class GraspMaps:
         return cls(arr[0], arr[1], arr[2], arr[3])
 
     def cropped(self, rows: int, cols: int) -> "GraspMaps":
-        """The top-left ``rows x cols`` of every map (the agreement too)."""
+        """The top-left ``rows x cols`` of every map (``view_lengths`` too)."""
         return GraspMaps(*(None if m is None else m[:rows, :cols]
-                           for m in (self.q, self.cos2, self.sin2, self.width, self.agreement)))
+                           for m in (self.q, self.cos2, self.sin2, self.width, self.view_lengths)))
 
     def to_array(self) -> np.ndarray:
         """``4 x H x W`` float32, order q, cos2, sin2, width."""
@@ -182,14 +184,20 @@ def _angle(cos2, sin2):
     return (np.float32(0.5) * np.arctan2(sin2, cos2)).astype(np.float32)
 
 
-def smoothed_angle_vectors(maps: GraspMaps) -> tuple[np.ndarray, np.ndarray]:
-    """The blurred ``(cos2, sin2)``: the vectors whose direction is the decoded angle."""
-    return _blur(maps.cos2, ANGLE_SIGMA), _blur(maps.sin2, ANGLE_SIGMA)
+def angle_agreement(maps: GraspMaps) -> np.ndarray | None:
+    """Per pixel, how well the averaged views agree on the angle: 1 where all give the same, 0 where
+    they cancel (a 0 and a 90 degree grasp); None for one view's maps. Both lengths are smoothed as
+    the angle is (what ``decode`` computes at its peaks alone)."""
+    if maps.view_lengths is None:
+        return None
+    length = np.hypot(_blur(maps.cos2, ANGLE_SIGMA), _blur(maps.sin2, ANGLE_SIGMA))
+    views = _blur(maps.view_lengths, ANGLE_SIGMA)
+    return np.minimum(np.divide(length, views, out=np.zeros_like(length), where=views > 0), 1.0)
 
 
 def smooth(maps: GraspMaps) -> SmoothedMaps:
     """Smoothed ``(q, angle, length_px)`` as docs/conventions.md defines them; cos/sin are blurred before atan2."""
-    angle = _angle(*smoothed_angle_vectors(maps))
+    angle = _angle(_blur(maps.cos2, ANGLE_SIGMA), _blur(maps.sin2, ANGLE_SIGMA))
     length_px = (_blur(maps.width, WIDTH_SIGMA) * WIDTH_SCALE).astype(np.float32)
     return SmoothedMaps(smooth_quality(maps.q), angle, length_px)
 
@@ -260,8 +268,9 @@ def decode(maps: GraspMaps, top_k: int = 1, min_distance: int = DECODE_MIN_DISTA
 
     Only Q is smoothed whole; the angle and the opening are the smoothed maps' values at the peaks,
     computed there alone (the same numbers as ``smooth``'s, for a fraction of the work).
-    Where the maps carry an ``agreement``, a grasp's quality is its smoothed Q times the agreement
-    at its centre, and the best ``top_k`` by that of the ``AGREEMENT_POOL`` best peaks by Q come back:
+    Where the maps are averaged over views (``view_lengths``), a grasp's quality is its smoothed Q
+    times ``angle_agreement`` at its centre, and the best ``top_k`` by that of the ``AGREEMENT_POOL``
+    best peaks by Q come back:
     averaged over turned views, a peak whose angle the views dispute is a less sure grasp
     (measured in docs/experiments.md, "Test-time rotations")."""
     if not isinstance(maps, GraspMaps):
@@ -273,15 +282,19 @@ def decode(maps: GraspMaps, top_k: int = 1, min_distance: int = DECODE_MIN_DISTA
     if not 0.0 <= float(threshold) < 1.0:
         raise ValueError(f"threshold must be in [0, 1), got {threshold}")
     q = smooth_quality(maps.q)
-    agreement = maps.agreement
-    pool = int(top_k) if agreement is None else max(int(top_k), AGREEMENT_POOL)
+    views = maps.view_lengths
+    pool = int(top_k) if views is None else max(int(top_k), AGREEMENT_POOL)
     grasps = []
     for row, col in find_peaks(q, pool, int(min_distance), float(threshold)):
         r, c = int(round(row)), int(round(col))
-        angle = _angle(_blurred_at(maps.cos2, ANGLE_SIGMA, r, c), _blurred_at(maps.sin2, ANGLE_SIGMA, r, c))
+        cos2, sin2 = _blurred_at(maps.cos2, ANGLE_SIGMA, r, c), _blurred_at(maps.sin2, ANGLE_SIGMA, r, c)
+        angle = _angle(cos2, sin2)
         opening = max(float(np.float32(_blurred_at(maps.width, WIDTH_SIGMA, r, c) * WIDTH_SCALE)), 0.0)
-        quality = float(q[r, c]) if agreement is None else float(q[r, c] * agreement[r, c])
+        quality = float(q[r, c])
+        if views is not None:
+            view_length = float(_blurred_at(views, ANGLE_SIGMA, r, c))  # angle_agreement, at this pixel
+            quality *= min(math.hypot(cos2, sin2) / view_length, 1.0) if view_length > 0 else 0.0
         grasps.append(Grasp(col, row, float(angle), opening, opening / 2.0, quality))
-    if agreement is not None:
+    if views is not None:
         grasps = sorted(grasps, key=lambda g: -g.quality)[:int(top_k)]
     return grasps

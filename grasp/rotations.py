@@ -8,18 +8,19 @@ that every orientation agrees on (measured in docs/experiments.md, "Test-time ro
 ``turned(tensor, k)`` turns a ``C x H x W`` input by ``k`` quarter turns (counter-clockwise as
 displayed, ``np.rot90``); ``unturned(maps, k)`` turns the maps of that input back: the pixels by
 ``-k`` quarter turns and the angle by ``-k * 90`` degrees, which for the doubled angle's cos/sin is
-a sign ``(-1)^k``. ``average`` is the pixelwise mean of maps of the same shape, with the views'
-agreement on the angle: the length of the sum of their smoothed angle vectors (grasp.maps) over the
-sum of their lengths, 1 where all point the same way. ``decode`` ranks the peaks by mean Q times
-it: the peaks that every orientation agrees on include their angle.
+a sign ``(-1)^k``. ``average`` is the pixelwise mean of maps of the same shape, with the mean
+length of the views' ``(cos2, sin2)`` vectors: against it the averaged vector's length is the views'
+agreement on the angle (``grasp.maps.angle_agreement``), 1 where all point the same way. ``decode``
+ranks the peaks by mean Q times it: the peaks that every orientation agrees on include their angle.
 """
 from __future__ import annotations
 
 from typing import Sequence
 
+import cv2
 import numpy as np
 
-from grasp.maps import MAP_NAMES, GraspMaps, smoothed_angle_vectors
+from grasp.maps import MAP_NAMES, GraspMaps
 
 #: The choices a caller has: the input alone, or all four quarter turns.
 ROTATION_CHOICES = (1, 4)
@@ -58,9 +59,5 @@ def average(maps: Sequence[GraspMaps]) -> GraspMaps:
         raise ValueError("average needs at least one set of maps")
     if len(maps) == 1:
         return maps[0]
-    vectors = [smoothed_angle_vectors(m) for m in maps]
-    total = np.hypot(sum(c for c, _ in vectors), sum(s for _, s in vectors))
-    lengths = sum(np.hypot(c, s) for c, s in vectors)
-    agreement = np.divide(total, lengths, out=np.zeros_like(total), where=lengths > 0)
     return GraspMaps(*(np.mean([getattr(m, name) for m in maps], axis=0) for name in MAP_NAMES),
-                     agreement=np.minimum(agreement, 1.0))
+                     view_lengths=sum(cv2.magnitude(m.cos2, m.sin2) for m in maps) / np.float32(len(maps)))

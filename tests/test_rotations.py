@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from grasp.maps import GraspMaps, decode, draw_targets
+from grasp.maps import GraspMaps, angle_agreement, decode, draw_targets, smooth_quality
 from grasp.rectangle import Grasp
 from grasp.rotations import AUTO_ROTATIONS_MAX_SIDE, auto_rotations, average, turned, turns_for, unturned
 
@@ -57,8 +57,8 @@ def test_a_model_blind_to_orientation_averages_its_angle_away():
     np.testing.assert_allclose(merged.q, blob, atol=1e-6)
     np.testing.assert_allclose(merged.width, 0.2, atol=1e-6)
     assert np.abs(merged.cos2).max() < 1e-6 and np.abs(merged.sin2).max() < 1e-6
-    assert merged.agreement.max() < 1e-5  # the views dispute the angle everywhere
-    assert constant.agreement is None  # one view: nothing to agree on
+    assert angle_agreement(merged).max() < 1e-5  # the views dispute the angle everywhere
+    assert angle_agreement(constant) is None  # one view: nothing to agree on
 
 
 def test_views_that_turn_with_the_image_agree_on_the_angle():
@@ -66,8 +66,9 @@ def test_views_that_turn_with_the_image_agree_on_the_angle():
     views = [unturned(targets_turned(GRASPS, shape, k), k) for k in turns_for(4)]
     merged = average(views)
     inside = draw_targets(GRASPS, shape).q > 0.5
-    assert merged.agreement.shape == shape and np.median(merged.agreement[inside]) > 0.999
-    assert 0.0 <= merged.agreement.min() and merged.agreement.max() <= 1.0
+    agreement = angle_agreement(merged)
+    assert agreement.shape == shape and np.median(agreement[inside]) > 0.999
+    assert 0.0 <= agreement.min() and agreement.max() <= 1.0
 
 
 def two_blobs(disputed_q: float, agreed_q: float) -> list[GraspMaps]:
@@ -91,14 +92,18 @@ def test_decode_ranks_averaged_views_by_q_times_their_agreement():
     assert best.x > 48 and best.quality == pytest.approx(0.7, abs=0.02)  # the agreed blob wins
     assert math.degrees(best.angle) == pytest.approx(45.0, abs=1.0)
     assert second.x < 48 and second.quality < 0.1  # 0.9 x (near) no agreement
+    for g in (best, second):  # decode computes at its peaks what angle_agreement gives over the map
+        r, c = round(g.y), round(g.x)
+        assert g.quality == pytest.approx(float(smooth_quality(merged.q)[r, c] * angle_agreement(merged)[r, c]),
+                                          rel=1e-4, abs=1e-6)
     # Without the agreement (one view's maps), the higher Q comes first as always.
     plain = decode(GraspMaps(merged.q, merged.cos2, merged.sin2, merged.width), top_k=2)
     assert plain[0].x < 48 and plain[0].quality == pytest.approx(0.9, abs=0.02)
-    # The crop a runner makes keeps the agreement with the maps.
+    # The crop a runner makes keeps the views' lengths with the maps.
     cropped = merged.cropped(40, 90)
-    assert cropped.shape == (40, 90) and cropped.agreement.shape == (40, 90)
-    with pytest.raises(ValueError, match="agreement"):
-        GraspMaps(merged.q, merged.cos2, merged.sin2, merged.width, agreement=np.ones((3, 3)))
+    assert cropped.shape == (40, 90) and cropped.view_lengths.shape == (40, 90)
+    with pytest.raises(ValueError, match="view_lengths"):
+        GraspMaps(merged.q, merged.cos2, merged.sin2, merged.width, view_lengths=np.ones((3, 3)))
 
 
 def test_turned_inputs_and_choices():
