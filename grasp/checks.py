@@ -58,6 +58,7 @@ PLANE_TOLERANCE = 0.008      # metres of depth: an inlier of the support plane (
 PLANE_MIN_FRACTION = 0.15    # the plane must explain at least this share of the sampled pixels
 PLANE_MIN_POINTS = 30
 PLANE_SEED = 0               # fixed: the same image gives the same plane
+PLANE_CHUNK = 32             # hypotheses scored at once (a 32 x PLANE_POINTS temporary, 0.5 MB)
 OBJECT_MIN_HEIGHT = 0.005    # metres above the support for the centre to count as on an object
 TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
 FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
@@ -178,14 +179,32 @@ def _inverse_depth(model: np.ndarray, points: np.ndarray) -> np.ndarray:
     return model[0] * points[:, 0] + model[1] * points[:, 1] + model[2]
 
 
-def _inliers(model: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Points within ``PLANE_TOLERANCE`` of the model's depth, compared in inverse depth
-    (``|z - 1/w| < t`` is ``1/(z + t) < w < 1/(z - t)``): no division per model and point."""
-    z = points[:, 2]
-    inverse = _inverse_depth(model, points)
+def _inverse_depth_window(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse depths within ``PLANE_TOLERANCE`` of each depth ``z``: ``|z - 1/w| < t`` is
+    ``1/(z + t) < w < 1/(z - t)``, so models are compared with no division per model and point."""
     with np.errstate(divide="ignore"):
         high = np.where(z > PLANE_TOLERANCE, 1.0 / np.maximum(z - PLANE_TOLERANCE, 1e-12), np.inf)
-    return (inverse > 1.0 / (z + PLANE_TOLERANCE)) & (inverse < high)
+    return 1.0 / (z + PLANE_TOLERANCE), high
+
+
+def _inliers(model: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points within ``PLANE_TOLERANCE`` of the model's depth."""
+    low, high = _inverse_depth_window(points[:, 2])
+    inverse = _inverse_depth(model, points)
+    return (inverse > low) & (inverse < high)
+
+
+def _inlier_counts(models: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``_inliers(m, points).sum()`` for each of the ``(K, 3)`` models, ``PLANE_CHUNK`` models at a
+    time (broadcast elementwise: no matrix product, and a bounded temporary)."""
+    low, high = _inverse_depth_window(points[:, 2])
+    u, v = points[:, 0], points[:, 1]
+    counts = np.empty(len(models), np.int64)
+    for start in range(0, len(models), PLANE_CHUNK):
+        m = models[start:start + PLANE_CHUNK]
+        inverse = m[:, 0:1] * u + m[:, 1:2] * v + m[:, 2:3]
+        counts[start:start + PLANE_CHUNK] = np.count_nonzero((inverse > low) & (inverse < high), axis=1)
+    return counts
 
 
 def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:
@@ -194,8 +213,9 @@ def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> Suppo
     RANSAC on 3-point hypotheses keeps the one most pixels agree with (within ``PLANE_TOLERANCE``),
     then two rounds of least squares on its inliers. ``None`` when too few valid pixels or no plane
     explains ``PLANE_MIN_FRACTION`` of them: objects and clutter may cover a minority of the region,
-    not most of it. One hypothesis at a time and no BLAS/LAPACK: each worker thread that calls a
-    matrix product gets its own buffers, and the service's memory would grow with its threads.
+    not most of it. No BLAS/LAPACK: each worker thread that calls a matrix product gets its own
+    buffers, and the service's memory would grow with its threads; the hypotheses are scored
+    ``PLANE_CHUNK`` at a time by elementwise broadcasting instead.
     """
     d = np.asarray(depth)
     if d.ndim != 2:
@@ -209,8 +229,7 @@ def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> Suppo
     models = models[np.isfinite(models).all(axis=1)]
     if len(models) == 0:
         return None
-    counts = [int(np.count_nonzero(_inliers(m, points))) for m in models]
-    model = models[int(np.argmax(counts))]
+    model = models[int(np.argmax(_inlier_counts(models, points)))]
     for _ in range(2):
         inliers = _inliers(model, points)
         if inliers.sum() < PLANE_MIN_POINTS:
