@@ -213,3 +213,15 @@ def test_rank_puts_passing_grasps_first_each_group_by_quality(box_scene):
     assert [c.grasp for c in ranked] == [good_high, good_low, blocked, table]
     assert [c.checks.passed for c in ranked] == [True, True, False, False]
     assert ranked[2].checks.fingers_clear is False and ranked[3].checks.on_object is False
+
+
+def test_hypotheses_scored_in_chunks_count_as_one_by_one():
+    from grasp.checks import PLANE_CHUNK, _inlier_counts, _inliers
+
+    rng = np.random.default_rng(5)
+    points = np.stack([rng.uniform(0, 640, 500), rng.uniform(0, 480, 500), rng.uniform(0.5, 1.5, 500)], axis=1)
+    models = np.stack([rng.normal(0, 1e-4, 2 * PLANE_CHUNK + 7), rng.normal(0, 1e-4, 2 * PLANE_CHUNK + 7),
+                       rng.uniform(0.6, 1.6, 2 * PLANE_CHUNK + 7)], axis=1)  # not a multiple of the chunk
+    models[3] = np.nan
+    expected = [int(np.count_nonzero(_inliers(m, points))) for m in models]
+    assert _inlier_counts(models, points).tolist() == expected and max(expected) > 0
