@@ -112,6 +112,7 @@ def _check_page(state: dict, expected: dict, server_url: str, width: int, height
     if q.max() - q.min() > 0.02:  # a trained model's Q varies; a fresh one's is nearly flat
         assert state["qmap"][2] > 10, "the Q heat map is one flat colour where Q varies"
     assert {"server total", "round trip /grasp"} <= set(state["timings"])
+    assert ("turned 4 ways" in state["status"]) == (expected["rotations"] == 4), state["status"]
     posts = [url.split("?")[0].removeprefix(server_url) for url in state["resources"] if "/grasp" in url]
     assert posts == ["/grasp"], f"one inference a view, got {posts}"
     outside = [url for url in state["resources"] if not url.startswith(server_url)]

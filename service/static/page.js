@@ -203,7 +203,8 @@ async function detect(rgb, depth) {
     showMaps(answer.maps);
     $("result").hidden = false;
     status.className = "done";
-    status.textContent = `${answer.grasps.length} grasp(s) from ${answer.model.name}.`;
+    const views = answer.rotations > 1 ? `, the ROI turned ${answer.rotations} ways` : "";
+    status.textContent = `${answer.grasps.length} grasp(s) from ${answer.model.name}${views}.`;
   } catch (error) {
     status.className = "error";
     status.textContent = `Failed: ${error.message}`;
