@@ -189,6 +189,8 @@ class GraspRunner:
         # A model exported with a fixed height and width can only serve inputs of that size.
         dims = self.session.get_inputs()[0].shape
         self.fixed_size = tuple(dims[2:4]) if len(dims) == 4 and all(isinstance(d, int) for d in dims[2:4]) else None
+        # One exported with a batch of exactly one runs the turns of rotations one after another.
+        self.one_at_a_time = bool(dims) and dims[0] == 1
         names = [o.name for o in self.session.get_outputs()]
         self.output_names = list(MAP_NAMES) if set(MAP_NAMES) <= set(names) else names[:4]
         if len(self.output_names) != 4:
@@ -225,7 +227,7 @@ class GraspRunner:
         by_shape: dict[tuple[int, ...], list[tuple[int, np.ndarray]]] = {}
         for k in turns_for(rotations):
             view = turned(tensor, k)
-            by_shape.setdefault(view.shape, []).append((k, view))
+            by_shape.setdefault((k,) if self.one_at_a_time else view.shape, []).append((k, view))
         maps = []
         for group in by_shape.values():
             # One view alone goes in as it is (no copy): the plain request pays nothing for the turns.

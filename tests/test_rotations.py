@@ -148,6 +148,19 @@ def test_a_fixed_non_square_model_refuses_rotations(tmp_path):
     assert runner.predict(rgb, depth, roi, 288, rotations="auto").rotations == 1  # auto never asks for it
 
 
+def test_a_model_with_a_batch_of_one_runs_the_turns_one_after_another(tmp_path):
+    from service.runner import GraspRunner, Roi
+    from tests.support.service import build_controlled_model, disc_scene
+
+    single = GraspRunner(build_controlled_model(tmp_path / "b1.onnx", batch=1), threads=1)
+    any_batch = GraspRunner(build_controlled_model(tmp_path / "bn.onnx"), threads=1)
+    rgb, depth = disc_scene(centre=(330, 250))
+    window = Roi(208, 128, 224, 224)
+    turned_once = single.predict(rgb, depth, window, 224, top_k=3, rotations="auto")
+    assert turned_once.rotations == 4
+    assert turned_once.grasps == any_batch.predict(rgb, depth, window, 224, top_k=3, rotations=4).grasps
+
+
 def test_auto_turns_inputs_the_size_of_the_training_views_only():
     from service.runner import GraspRunner, Roi
     from tests.support.service import disc_scene

@@ -26,9 +26,10 @@ MODEL_ANGLE = math.radians(30.0)  # the angle the controlled model predicts ever
 MODEL_WIDTH = 0.2                 # its width map: opening = 0.2 * 150 = 30 network pixels
 
 
-def build_controlled_model(path: Path, height: int | str = "H", width: int | str = "W") -> Path:
+def build_controlled_model(path: Path, height: int | str = "H", width: int | str = "W", batch: int | str = "N") -> Path:
     """Write the controlled ONNX model (needs the onnx package) and return its path; integer
-    ``height`` / ``width`` give a model of that fixed input size."""
+    ``height`` / ``width`` give a model of that fixed input size, an integer ``batch`` one of that
+    fixed batch size."""
     import onnx
     from onnx import TensorProto, helper
 
@@ -52,10 +53,10 @@ def build_controlled_model(path: Path, height: int | str = "H", width: int | str
         scalar("cos_value", math.cos(2 * MODEL_ANGLE)), scalar("sin_value", math.sin(2 * MODEL_ANGLE)),
         scalar("width_value", MODEL_WIDTH),
     ]
-    dims = ["N", 1, height, width]
+    dims = [batch, 1, height, width]
     graph = helper.make_graph(
         nodes, "controlled",
-        [helper.make_tensor_value_info("rgbd", TensorProto.FLOAT, ["N", 4, height, width])],
+        [helper.make_tensor_value_info("rgbd", TensorProto.FLOAT, [batch, 4, height, width])],
         [helper.make_tensor_value_info(name, TensorProto.FLOAT, dims) for name in ("q", "cos2", "sin2", "width")],
         initialisers,
     )
