@@ -211,9 +211,10 @@ class GraspRunner:
         self.warm = False
 
     def warm_up(self, size: int = CROP_SIZE) -> None:
-        """One inference at the default size, so the first request does not pay for the session's set-up."""
+        """The default request's inference (the default size, with the turns ``rotations=auto`` runs
+        there), so the first request does not pay for the session's set-up."""
         height, width = self.fixed_size or (size, size)
-        self.infer(np.zeros((4, height, width), np.float32))
+        self.infer(np.zeros((4, height, width), np.float32), auto_rotations((height, width)) if height == width else 1)
         self.warm = True
 
     def run_batch(self, batch: np.ndarray) -> dict[str, np.ndarray]:
