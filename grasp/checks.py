@@ -174,9 +174,10 @@ def _plane_through(points: np.ndarray) -> np.ndarray:
     return np.stack([a, b, w[:, 0] - a * u[:, 0] - b * v[:, 0]], axis=1)
 
 
-def _inverse_depth(model: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """The model's inverse depth at the points (elementwise, no matrix product)."""
-    return model[0] * points[:, 0] + model[1] * points[:, 1] + model[2]
+def _inverse_depth(models: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The inverse depth at the points of one model ``(3,)`` -> ``(N,)``, or of ``(K, 3)`` models ->
+    ``(K, N)`` (elementwise broadcasting, no matrix product)."""
+    return models[..., 0, None] * points[:, 0] + models[..., 1, None] * points[:, 1] + models[..., 2, None]
 
 
 def _inverse_depth_window(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,24 +188,18 @@ def _inverse_depth_window(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return 1.0 / (z + PLANE_TOLERANCE), high
 
 
-def _inliers(model: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Points within ``PLANE_TOLERANCE`` of the model's depth."""
+def _inliers(models: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points within ``PLANE_TOLERANCE`` of the depth of one model ``(3,)``, or of each of ``(K, 3)``."""
     low, high = _inverse_depth_window(points[:, 2])
-    inverse = _inverse_depth(model, points)
+    inverse = _inverse_depth(models, points)
     return (inverse > low) & (inverse < high)
 
 
 def _inlier_counts(models: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``_inliers(m, points).sum()`` for each of the ``(K, 3)`` models, ``PLANE_CHUNK`` models at a
-    time (broadcast elementwise: no matrix product, and a bounded temporary)."""
-    low, high = _inverse_depth_window(points[:, 2])
-    u, v = points[:, 0], points[:, 1]
-    counts = np.empty(len(models), np.int64)
-    for start in range(0, len(models), PLANE_CHUNK):
-        m = models[start:start + PLANE_CHUNK]
-        inverse = m[:, 0:1] * u + m[:, 1:2] * v + m[:, 2:3]
-        counts[start:start + PLANE_CHUNK] = np.count_nonzero((inverse > low) & (inverse < high), axis=1)
-    return counts
+    """The inliers of each of the ``(K, 3)`` models, ``PLANE_CHUNK`` models at a time (a bounded
+    temporary)."""
+    return np.concatenate([np.count_nonzero(_inliers(models[start:start + PLANE_CHUNK], points), axis=1)
+                           for start in range(0, len(models), PLANE_CHUNK)])
 
 
 def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:
