@@ -184,6 +184,13 @@ def _angle(cos2, sin2):
     return (np.float32(0.5) * np.arctan2(sin2, cos2)).astype(np.float32)
 
 
+def _agreement(length, view_length):
+    """The averaged angle vector's length over the views' mean length, in [0, 1] (0 where the views
+    have no length); arrays or scalars."""
+    positive = view_length > 0
+    return np.where(positive, np.minimum(length / np.where(positive, view_length, 1.0), 1.0), 0.0)
+
+
 def angle_agreement(maps: GraspMaps) -> np.ndarray | None:
     """Per pixel, how well the averaged views agree on the angle: 1 where all give the same, 0 where
     they cancel (a 0 and a 90 degree grasp); None for one view's maps. Both lengths are smoothed as
@@ -191,8 +198,7 @@ def angle_agreement(maps: GraspMaps) -> np.ndarray | None:
     if maps.view_lengths is None:
         return None
     length = np.hypot(_blur(maps.cos2, ANGLE_SIGMA), _blur(maps.sin2, ANGLE_SIGMA))
-    views = _blur(maps.view_lengths, ANGLE_SIGMA)
-    return np.minimum(np.divide(length, views, out=np.zeros_like(length), where=views > 0), 1.0)
+    return _agreement(length, _blur(maps.view_lengths, ANGLE_SIGMA)).astype(np.float32)
 
 
 def smooth(maps: GraspMaps) -> SmoothedMaps:
@@ -292,8 +298,7 @@ def decode(maps: GraspMaps, top_k: int = 1, min_distance: int = DECODE_MIN_DISTA
         opening = max(float(np.float32(_blurred_at(maps.width, WIDTH_SIGMA, r, c) * WIDTH_SCALE)), 0.0)
         quality = float(q[r, c])
         if views is not None:
-            view_length = float(_blurred_at(views, ANGLE_SIGMA, r, c))  # angle_agreement, at this pixel
-            quality *= min(math.hypot(cos2, sin2) / view_length, 1.0) if view_length > 0 else 0.0
+            quality *= float(_agreement(math.hypot(cos2, sin2), float(_blurred_at(views, ANGLE_SIGMA, r, c))))
         grasps.append(Grasp(col, row, float(angle), opening, opening / 2.0, quality))
     if views is not None:
         grasps = sorted(grasps, key=lambda g: -g.quality)[:int(top_k)]
