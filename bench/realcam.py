@@ -247,7 +247,6 @@ def main(argv=None) -> int:
                         help="average the maps over this many quarter turns of the input, or auto (POST /grasp's "
                              "rotations and its default: 4 for network inputs up to 256 x 256 pixels)")
     args = parser.parse_args(argv)
-    args.rotations = args.rotations if args.rotations == "auto" else int(args.rotations)
     if not 0.25 <= args.resample <= 4:
         parser.error(f"--resample must be within 0.25-4, got {args.resample}")
 

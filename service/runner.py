@@ -189,6 +189,8 @@ class GraspRunner:
         # A model exported with a fixed height and width can only serve inputs of that size.
         dims = self.session.get_inputs()[0].shape
         self.fixed_size = tuple(dims[2:4]) if len(dims) == 4 and all(isinstance(d, int) for d in dims[2:4]) else None
+        # A quarter turn keeps the input's shape only where the size is free or square.
+        self.turnable = not self.fixed_size or self.fixed_size[0] == self.fixed_size[1]
         # One exported with a batch of exactly one runs the turns of rotations one after another.
         self.one_at_a_time = bool(dims) and dims[0] == 1
         names = [o.name for o in self.session.get_outputs()]
@@ -214,8 +216,15 @@ class GraspRunner:
         """The default request's inference (the default size, with the turns ``rotations=auto`` runs
         there), so the first request does not pay for the session's set-up."""
         height, width = self.fixed_size or (size, size)
-        self.infer(np.zeros((4, height, width), np.float32), auto_rotations((height, width)) if height == width else 1)
+        self.infer(np.zeros((4, height, width), np.float32), self.turns("auto", (height, width)))
         self.warm = True
+
+    def turns(self, rotations: int | str, input_shape: tuple[int, int]) -> int:
+        """The quarter turns a request's ``rotations`` runs on a network input of ``input_shape``:
+        ``auto`` resolved (``auto_rotations``; one pass where a fixed size is not square)."""
+        if rotations != "auto":
+            return rotations
+        return auto_rotations(input_shape) if self.turnable else 1
 
     def run_batch(self, batch: np.ndarray) -> dict[str, np.ndarray]:
         """The raw outputs (``N x 1 x H x W`` each, by their names in ``MAP_NAMES``) for an ``N x 4 x H x W`` batch."""
@@ -257,22 +266,21 @@ class GraspRunner:
             _resized(rgb_crop, shape, cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR),
             _resized(depth_crop, shape, cv2.INTER_NEAREST),  # nearest: holes stay holes for the inpainting
         )
-        if self.fixed_size and (padded(shape[0]), padded(shape[1])) != self.fixed_size:
+        input_shape = (padded(shape[0]), padded(shape[1]))
+        if self.fixed_size and input_shape != self.fixed_size:
             raise PredictionError(
                 "unsupported_size",
                 f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs; the roi at size {size} "
-                f"gives {padded(shape[0])} x {padded(shape[1])} (choose roi and size to match)",
+                f"gives {input_shape[0]} x {input_shape[1]} (choose roi and size to match)",
             )
-        square = not self.fixed_size or self.fixed_size[0] == self.fixed_size[1]
-        if rotations == "auto":
-            rotations = auto_rotations((padded(shape[0]), padded(shape[1]))) if square else 1
-        if rotations > 1 and not square:
+        rotations = self.turns(rotations, input_shape)
+        if rotations > 1 and not self.turnable:
             raise PredictionError(
                 "unsupported_rotations",
                 f"this model only takes {self.fixed_size[0]} x {self.fixed_size[1]} inputs, which a quarter turn "
                 f"does not keep: use rotations=1",
             )
-        full = np.zeros((4, padded(shape[0]), padded(shape[1])), np.float32)
+        full = np.zeros((4, *input_shape), np.float32)
         full[:, :shape[0], :shape[1]] = tensor
         timing["preprocess"] = (time.perf_counter() - start) * 1000
 
