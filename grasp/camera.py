@@ -58,11 +58,12 @@ class Intrinsics:
             raise ValueError(f"focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
 
     def scaled(self, sx: float, sy: float | None = None) -> "Intrinsics":
-        """Intrinsics of the image resized by ``sx`` horizontally and ``sy`` (default ``sx``) vertically."""
+        """Intrinsics of the image resized by ``sx`` horizontally and ``sy`` (default ``sx``) vertically,
+        as ``cv2.resize`` resizes it: pixel centres map as (u + 0.5) s - 0.5, the principal point with them."""
         sy = sx if sy is None else sy
         if not (sx > 0 and sy > 0):
             raise ValueError(f"scale factors must be > 0, got {sx}, {sy}")
-        return Intrinsics(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
+        return Intrinsics(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
 
 
 # Distortion model -> how many coefficients it takes; names as ROS and librealsense write them.

@@ -270,7 +270,9 @@ def find_peaks(q: np.ndarray, top_k: int, min_distance: int, threshold: float) -
 
 def decode(maps: GraspMaps, top_k: int = 1, min_distance: int = DECODE_MIN_DISTANCE,
            threshold: float = DECODE_THRESHOLD) -> list[Grasp]:
-    """Grasps at the local maxima of the smoothed Q, best first; ``[]`` when none is above ``threshold``.
+    """Grasps at the local maxima of the smoothed Q, best first by the peak's Q (a grasp's ``quality``,
+    read at its summit's centre, may be up to ``PEAK_TOLERANCE`` lower: docs/conventions.md);
+    ``[]`` when none is above ``threshold``.
 
     Only Q is smoothed whole; the angle and the opening are the smoothed maps' values at the peaks,
     computed there alone (the same numbers as ``smooth``'s, for a fraction of the work).

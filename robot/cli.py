@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -166,6 +167,14 @@ def bag(args) -> int:
         from robot.bag import detect_bag
     except ModuleNotFoundError as error:
         raise UsageError(f"cffgn bag needs {error.name}: pip install 'cffgn[ros]'") from None
+    from robot.detect import grasp_options
+
+    try:  # POST /grasp's bounds on a depth scale, as cffgn predict applies them
+        grasp_options(None, depth_scale=args.depth_scale)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if not (math.isfinite(args.tolerance_ms) and args.tolerance_ms >= 0):
+        raise UsageError(f"--tolerance-ms must be a finite number, 0 or more, not {args.tolerance_ms:g}")
     if not args.input.exists():
         raise UsageError(f"no such bag: {args.input}")
     if args.output.exists():

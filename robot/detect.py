@@ -12,10 +12,10 @@ from pydantic import ValidationError
 
 from grasp.camera import CameraModel
 from service.client import as_camera, checked_frames, grasp_params, raw_frames, with_camera_model
-from service.errors import validation_message
+from service.errors import unprocessable, validation_message
 from service.images import read_header
 from service.pipeline import handle_grasp
-from service.runner import GraspRunner
+from service.runner import GraspRunner, PredictionError
 from service.schemas import GraspOptions, GraspResponse
 from service.settings import Settings
 
@@ -59,5 +59,8 @@ class Detector:
 
     def _run(self, rgb: bytes, depth: bytes, camera: CameraModel | None, options: GraspOptions,
              camera_to_base) -> GraspResponse:
-        response = handle_grasp(self.runner, rgb, depth, options, self.settings.max_pixels, self.settings.gripper)
+        try:
+            response = handle_grasp(self.runner, rgb, depth, options, self.settings.max_pixels, self.settings.gripper)
+        except PredictionError as error:  # the frame's fault (no valid depth, ROI): the app's 422, not a bad argument
+            raise unprocessable(error.code, error.detail) from None
         return with_camera_model(response, camera, camera_to_base)

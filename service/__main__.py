@@ -89,10 +89,19 @@ def main() -> int:
     except Exception as error:  # onnxruntime raises its own types for unreadable models
         print(f"error: cannot load the model {settings.model_path}: {error}".rstrip(), file=sys.stderr)
         return 2
+    config = server_config(settings)
+    # Bound here rather than by Hypercorn, which binds only after the lifespan has started and then
+    # buries a port already in use under the cancelled lifespan's tracebacks.
+    try:
+        sockets = config.create_sockets().insecure_sockets
+    except OSError as error:  # in use, not permitted, no such address
+        print(f"error: cannot listen on {config.bind[0]}: {error.strerror or error}", file=sys.stderr)
+        return 2
+    config.bind = [f"fd://{sock.detach()}" for sock in sockets]  # Hypercorn owns (and closes) them from here
     _return_freed_memory()
     _raise_open_file_limit()
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
-    asyncio.run(_serve(create_app(settings, runner), server_config(settings)))
+    asyncio.run(_serve(create_app(settings, runner), config))
     print(SHUTDOWN_MESSAGE, file=sys.stderr, flush=True)
     return 0
 

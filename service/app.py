@@ -29,32 +29,19 @@ from grasp.imageio import encode_rgb
 from grasp.rectangle import Grasp
 from service.errors import ServiceError, bad_request, unprocessable, unsupported, validation_message
 from grasp.overlay import draw_grasps
-from service.limits import AdmissionMiddleware, BodyLimitMiddleware, SecurityHeadersMiddleware
+from service.limits import SECURITY_HEADERS, AdmissionMiddleware, BodyLimitMiddleware, SecurityHeadersMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.multipart import MultipartError, file_parts
 from service.pipeline import decode_images, grasp_response, handle_grasp
 from service.runner import GraspRunner, PredictionError
-from service.schemas import (ErrorResponse, GraspJSONRequest, GraspOptions, GraspResponse, Health, ModelDetails,
-                             Readiness)
+from service.schemas import (ERROR_RESPONSES, GraspJSONRequest, GraspOptions, GraspParameters, GraspResponse,
+                             Health, ModelDetails, Readiness)
 from service.settings import REPO_ROOT, Settings
 from service.v2 import ProtocolError, model_router, protocol_error_response, server_router
 
 API_KEY_HEADER = "X-API-Key"
 STATIC_DIR = REPO_ROOT / "service" / "static"  # the page at GET / (plain HTML + JS, no build step)
 IMAGE_PARTS = ("rgb", "depth")
-ADMITTED_PATHS = ("/grasp", "/grasp/overlay")  # the routes that hold an upload and a worker
-ERROR_RESPONSES = {
-    status: {"model": ErrorResponse, "description": description}
-    for status, description in [
-        (400, "Malformed request: missing part, undecodable or truncated image, bad base64 or JSON."),
-        (401, "Missing or wrong API key (only when the service has one)."),
-        (408, "The request body stopped arriving for longer than the read timeout."),
-        (413, "Body over the size limit, or an image over the pixel limit."),
-        (415, "Unsupported content type or image format."),
-        (422, "Invalid parameter, wrong channels or bit depth, size mismatch, ROI outside the image, no valid depth."),
-        (503, "The model is not loaded yet, or the service is busy (see Retry-After)."),
-    ]
-}
 GRASP_REQUEST_BODY = {
     "required": True,
     "content": {
@@ -74,6 +61,11 @@ GRASP_REQUEST_BODY = {
         "application/json": {"schema": GraspJSONRequest.model_json_schema()},
     },
 }
+
+
+def holds_upload(path: str) -> bool:
+    """The routes whose requests hold an upload and a worker: what admission counts."""
+    return path in ("/grasp", "/grasp/overlay") or (path.startswith("/v2/models/") and path.endswith("/infer"))
 
 
 def error_response(status: int, code: str, detail: str, headers: dict | None = None) -> JSONResponse:
@@ -130,7 +122,7 @@ def _base64(value: str, part: str) -> bytes:
         raise bad_request("invalid_base64", f"'{part}' is not valid base64") from None
 
 
-async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, bytes, GraspOptions]:
+async def _json_request(request: Request, query: GraspParameters) -> tuple[bytes, bytes, GraspOptions]:
     try:
         document = json.loads(await request.body())
     # ValueError also covers an integer over Python's digit limit, not only malformed JSON.
@@ -150,15 +142,23 @@ async def _json_request(request: Request, query: GraspOptions) -> tuple[bytes, b
     return _base64(parsed.rgb, "rgb"), _base64(parsed.depth, "depth"), parsed
 
 
-async def _grasp_inputs(request: Request, options: GraspOptions) -> tuple[bytes, bytes, GraspOptions]:
+def _complete(query: GraspParameters) -> GraspOptions:
+    try:
+        return GraspOptions.model_validate(query.model_dump(exclude_unset=True))
+    except ValidationError as error:
+        raise unprocessable("invalid_parameter", validation_message(error.errors())) from None
+
+
+async def _grasp_inputs(request: Request, query: GraspParameters) -> tuple[bytes, bytes, GraspOptions]:
     """The two images and the parameters of a /grasp-style request, multipart or JSON."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     try:
         if content_type == "multipart/form-data":
+            options = _complete(query)  # before the body is read: a bad request costs no upload
             rgb, depth = await _multipart_images(request)
             return rgb, depth, options
         if content_type == "application/json":
-            return await _json_request(request, options)
+            return await _json_request(request, query)
         raise unsupported("unsupported_media_type",
                           f"Content-Type must be multipart/form-data or application/json, got '{content_type}'")
     except ClientDisconnect:
@@ -217,12 +217,12 @@ def model(runner: Annotated[GraspRunner, Depends(get_runner)]) -> ModelDetails:
 @router.post("/grasp", response_model=GraspResponse, tags=["grasp"], summary="Detect grasps in an RGB-D image",
              dependencies=[Depends(require_api_key)], responses=ERROR_RESPONSES,
              openapi_extra={"requestBody": GRASP_REQUEST_BODY})
-async def grasp(request: Request, options: Annotated[GraspOptions, Query()],
+async def grasp(request: Request, query: Annotated[GraspParameters, Query()],
                 runner: Annotated[GraspRunner, Depends(get_runner)],
                 settings: Annotated[Settings, Depends(get_settings)]) -> GraspResponse:
     """Send `rgb` and `depth` as multipart files (parameters in the query string), or as base64
     fields of a JSON body (parameters as fields). Pixel values come back in the image as sent."""
-    rgb, depth, options = await _grasp_inputs(request, options)
+    rgb, depth, options = await _grasp_inputs(request, query)
     work = partial(handle_grasp, runner, rgb, depth, options, settings.max_pixels, settings.gripper)
     response = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
     request.app.state.metrics.observe_grasp(response.timing_ms.model_dump(), len(response.grasps))
@@ -234,12 +234,12 @@ async def grasp(request: Request, options: Annotated[GraspOptions, Query()],
              responses={200: {"content": {"image/png": {}}, "description": "The RGB image with the grasps drawn."},
                         **ERROR_RESPONSES},
              openapi_extra={"requestBody": GRASP_REQUEST_BODY})
-async def grasp_overlay(request: Request, options: Annotated[GraspOptions, Query()],
+async def grasp_overlay(request: Request, query: Annotated[GraspParameters, Query()],
                         runner: Annotated[GraspRunner, Depends(get_runner)],
                         settings: Annotated[Settings, Depends(get_settings)]) -> Response:
     """The same inputs as POST /grasp; the answer is the colour image with the top `top_k` grasps
     drawn (opening sides green, jaws red, the best one's centre yellow)."""
-    rgb, depth, options = await _grasp_inputs(request, options)
+    rgb, depth, options = await _grasp_inputs(request, query)
     work = partial(_overlay_png, runner, rgb, depth, options, settings)
     png = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
     return Response(png, media_type="image/png")
@@ -271,8 +271,10 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(Exception)
     async def unexpected_error(request: Request, error: Exception):
-        # A bug of ours, never a client's fault; still JSON, and without the traceback.
-        return error_response(500, "internal_error", f"unexpected {type(error).__name__}")
+        # A bug of ours, never a client's fault; still JSON, and without the traceback. Starlette
+        # answers it outside every middleware, so the security headers are added here.
+        return error_response(500, "internal_error", f"unexpected {type(error).__name__}",
+                              {name.decode(): value.decode() for name, value in SECURITY_HEADERS})
 
 
 def _document_optional_api_key(app: FastAPI) -> None:
@@ -328,7 +330,7 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     _document_optional_api_key(app)
     # Added last = outermost: metrics and the security headers see every answer, the body limit and
     # its timeout run before anything reads, admission refuses work beyond the memory budget.
-    app.add_middleware(AdmissionMiddleware, capacity=settings.workers + settings.queue, paths=ADMITTED_PATHS)
+    app.add_middleware(AdmissionMiddleware, capacity=settings.workers + settings.queue, admits=holds_upload)
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes, read_timeout=settings.read_timeout)
     app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, known_paths=lambda: app.openapi()["paths"])

@@ -17,6 +17,7 @@ Security headers: no MIME sniffing, no framing, on every answer.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 
 import anyio
 
@@ -109,14 +110,14 @@ class BodyLimitMiddleware:
 
 
 class AdmissionMiddleware:
-    def __init__(self, app, capacity: int, paths: tuple[str, ...]):
+    def __init__(self, app, capacity: int, admits: Callable[[str], bool]):
         self.app = app
         self.capacity = capacity
-        self.paths = paths
+        self.admits = admits  # path -> whether its requests count against the capacity
         self.admitted = 0  # one event loop: no lock needed
 
     async def __call__(self, scope, receive, send):
-        if scope["type"] != "http" or scope.get("path") not in self.paths:
+        if scope["type"] != "http" or not self.admits(scope.get("path", "")):
             await self.app(scope, receive, send)
             return
         if self.admitted >= self.capacity:

@@ -257,15 +257,13 @@ class GraspRunner:
         start = time.perf_counter()
         rgb_crop = rgb[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
         depth_crop = depth[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
-        if hole_mask(depth_crop).all():
-            raise no_valid_depth(roi)
         shape = network_shape(roi, size)
         scale = (shape[1] / roi.w, shape[0] / roi.h)
         shrinking = shape[0] < roi.h
-        tensor = make_input(
-            _resized(rgb_crop, shape, cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR),
-            _resized(depth_crop, shape, cv2.INTER_NEAREST),  # nearest: holes stay holes for the inpainting
-        )
+        network_depth = _resized(depth_crop, shape, cv2.INTER_NEAREST)  # nearest: holes stay holes for the inpainting
+        if hole_mask(network_depth).all():  # a sparse depth whose few valid pixels the resize skipped
+            raise no_valid_depth(roi)
+        tensor = make_input(_resized(rgb_crop, shape, cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR), network_depth)
         input_shape = (padded(shape[0]), padded(shape[1]))
         if self.fixed_size and input_shape != self.fixed_size:
             raise PredictionError(

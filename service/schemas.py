@@ -70,8 +70,9 @@ def parse_transform(value) -> np.ndarray | None:
     return check_rigid_transform(matrix)
 
 
-class GraspOptions(BaseModel):
-    """The parameters of POST /grasp: the query string (multipart uploads) or fields of the JSON body."""
+class GraspParameters(BaseModel):
+    """The parameters of POST /grasp, each checked on its own: what the query string must be by itself
+    (a JSON body's fields may complete it, so the rules between parameters wait for GraspOptions)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
@@ -150,6 +151,12 @@ class GraspOptions(BaseModel):
     def _transform(cls, value):
         parse_transform(value)
         return value
+
+
+
+class GraspOptions(GraspParameters):
+    """The parameters of POST /grasp, complete: the query string (multipart uploads) or the query
+    string and the JSON body's fields merged, the body's winning."""
 
     @model_validator(mode="after")
     def _camera(self):
@@ -307,6 +314,21 @@ class ModelDetails(ModelSummary):
 class ErrorResponse(BaseModel):
     error: str = Field(description="A stable machine-readable code, e.g. 'size_mismatch'.")
     detail: str = Field(description="What is wrong, for a person.")
+
+
+# Every error of the service's own routes, for the OpenAPI spec.
+ERROR_RESPONSES = {
+    status: {"model": ErrorResponse, "description": description}
+    for status, description in [
+        (400, "Malformed request: missing part, undecodable or truncated image, bad base64 or JSON."),
+        (401, "Missing or wrong API key (only when the service has one)."),
+        (408, "The request body stopped arriving for longer than the read timeout."),
+        (413, "Body over the size limit, or an image over the pixel limit."),
+        (415, "Unsupported content type or image format."),
+        (422, "Invalid parameter, wrong channels or bit depth, size mismatch, ROI outside the image, no valid depth."),
+        (503, "The model is not loaded yet, or the service is busy (see Retry-After)."),
+    ]
+}
 
 
 class Health(BaseModel):

@@ -35,7 +35,7 @@ from service.errors import ServiceError, validation_message
 from grasp.imageio import metres_from_units
 from service.pipeline import grasp_response
 from service.runner import GraspRunner, PredictionError
-from service.schemas import GraspOptions
+from service.schemas import ERROR_RESPONSES, GraspOptions
 
 MODEL_NAME = "cffgn"
 GRASPS_MODEL_NAME = "cffgn-grasps"
@@ -168,7 +168,10 @@ def _check_network_input(shapes: dict[str, list[int]], runner: GraspRunner, max_
 
 def _run_network(request: Request, runner: GraspRunner, inputs: dict[str, np.ndarray],
                  parameters: dict[str, Any]) -> dict[str, np.ndarray]:
-    return runner.run_batch(inputs[runner.input_name])
+    tensor = inputs[runner.input_name]
+    if not np.isfinite(tensor).all():  # make_input's tensors always are; NaN in gives NaN out
+        raise ProtocolError(400, f"input '{runner.input_name}' holds NaN or infinite values")
+    return runner.run_batch(tensor)
 
 
 def _grasps_metadata(runner: GraspRunner) -> ModelMetadata:
@@ -319,6 +322,9 @@ def _response(model_name: str, request: InferenceRequest, results: dict[str, np.
             entry["parameters"] = {"binary_data_size": values.nbytes}
             blobs.append(values.tobytes())
         else:
+            if not np.isfinite(values).all():  # an input far outside the network's range; JSON has no NaN
+                raise ProtocolError(400, f"output '{name}' holds NaN or infinite values, which JSON cannot carry "
+                                         "(the input is far outside the network's range; binary outputs carry them)")
             entry["data"] = values.ravel().tolist()
         outputs.append(entry)
     document = {"model_name": model_name, "model_version": MODEL_VERSION, "outputs": outputs}
@@ -336,6 +342,10 @@ TAGS = ["open inference protocol"]
 PROTOCOL_ERRORS = {status: {"description": description, "content": {"application/json": {"example": {"error": "..."}}}}
                    for status, description in [(400, "Malformed or unsupported request."),
                                                (404, "Unknown model."), (503, "The model is not loaded yet.")]}
+# The model routes sit behind the service's API key, body limit and admission, which answer in the
+# service's own error shape.
+SERVICE_ERRORS = {**{k: ERROR_RESPONSES[k] for k in (401, 408)},
+                  413: {**ERROR_RESPONSES[413], "description": "Body over the size limit."}}
 #: GET /v2 and the health routes; never behind the API key (probes need them).
 server_router = APIRouter(prefix="/v2", tags=TAGS)
 #: The model's routes (the app puts them behind the API key where there is one).
@@ -360,14 +370,14 @@ def server_ready(request: Request) -> ServerReadiness:
 
 
 @model_router.get("/{model_name}", response_model=ModelMetadata, summary="A model's inputs and outputs",
-                  responses={k: PROTOCOL_ERRORS[k] for k in (404, 503)})
+                  responses={**{k: PROTOCOL_ERRORS[k] for k in (404, 503)}, 401: SERVICE_ERRORS[401]})
 def get_model_metadata(request: Request, model_name: str) -> ModelMetadata:
     served, runner = _model(request, model_name)
     return served.metadata(runner)
 
 
 @model_router.get("/{model_name}/ready", response_model=ModelReadiness, summary="The model is ready",
-                  responses={k: PROTOCOL_ERRORS[k] for k in (404, 503)})
+                  responses={**{k: PROTOCOL_ERRORS[k] for k in (404, 503)}, 401: SERVICE_ERRORS[401]})
 def model_ready(request: Request, model_name: str) -> ModelReadiness:
     _model(request, model_name)
     return ModelReadiness(name=model_name, ready=True)
@@ -378,7 +388,9 @@ def model_ready(request: Request, model_name: str) -> ModelReadiness:
     responses={200: {"description": "JSON, or with binary outputs a JSON header of Inference-Header-Content-Length "
                                     "bytes followed by the outputs' bytes.",
                      "content": {"application/json": {}, "application/octet-stream": {}}},
-               **PROTOCOL_ERRORS},
+               **PROTOCOL_ERRORS, **SERVICE_ERRORS,
+               503: {**PROTOCOL_ERRORS[503], "description": "The model is not loaded yet, or the service is busy "
+                                                           "(see Retry-After)."}},
     openapi_extra={"requestBody": {"required": True, "content": {
         "application/json": {"schema": InferenceRequest.model_json_schema()},
         "application/octet-stream": {"schema": {"type": "string", "format": "binary"},
@@ -387,10 +399,14 @@ def model_ready(request: Request, model_name: str) -> ModelReadiness:
 )
 async def infer(request: Request, model_name: str) -> Response:
     served, runner = _model(request, model_name)
-    header, binary = _split_body(await request.body(), request.headers.get(HEADER_LENGTH))
+    body = await request.body()
+    # Parsing a large JSON tensor takes as long as the network: a worker does it, not the event loop.
+    return await anyio.to_thread.run_sync(_answer, request, served, runner, body, limiter=request.app.state.limiter)
+
+
+def _answer(request: Request, served: ServedModel, runner: GraspRunner, body: bytes) -> Response:
+    header, binary = _split_body(body, request.headers.get(HEADER_LENGTH))
     parsed = _parse_request(header)
     inputs = _input_arrays(parsed, binary, served, runner, request.app.state.settings.max_pixels)
     wanted = _requested_outputs(parsed, [o.name for o in served.metadata(runner).outputs])
-    results = await anyio.to_thread.run_sync(served.run, request, runner, inputs, parsed.parameters,
-                                             limiter=request.app.state.limiter)
-    return _response(served.name, parsed, results, wanted)
+    return _response(served.name, parsed, served.run(request, runner, inputs, parsed.parameters), wanted)

@@ -1,5 +1,6 @@
 import math
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -33,7 +34,21 @@ def test_intrinsics_validate():
     with pytest.raises(ValueError, match="number"):
         Intrinsics("x", 500, 320, 240)
     half = K.scaled(0.5)
-    assert (half.fx, half.fy, half.cx, half.cy) == (300, 250, 160, 120)
+    assert (half.fx, half.fy, half.cx, half.cy) == (300, 250, 159.75, 119.75)
+
+
+def test_scaled_intrinsics_project_where_cv2_resize_puts_the_point():
+    """A bright pixel's centroid after cv2.resize lands where the scaled intrinsics project its ray."""
+    image = np.zeros((480, 640), np.float32)
+    image[241:243, 357:359] = 1.0  # a 2 x 2 block centred on (357.5, 241.5)
+    ray = ((357.5 - K.cx) / K.fx, (241.5 - K.cy) / K.fy)
+    for scale in (0.5, 0.25):
+        small = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        rows, cols = np.nonzero(small)
+        weights = small[rows, cols]
+        k = K.scaled(scale)
+        assert np.average(cols, weights=weights) == pytest.approx(k.cx + ray[0] * k.fx, abs=1e-6)
+        assert np.average(rows, weights=weights) == pytest.approx(k.cy + ray[1] * k.fy, abs=1e-6)
 
 
 def test_robust_depth_median_ignores_holes():

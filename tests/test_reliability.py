@@ -153,6 +153,10 @@ CORPUS = {
                                    422, "no_valid_depth"),
     "all-zero depth (16-bit PNG)": ({MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(np.zeros_like(DEPTH_MM))}},
                                     422, "no_valid_depth"),
+    # One valid pixel, which the whole image's resize to 32 x 32 (nearest neighbour) skips.
+    "depth whose only valid pixel the resize skips": (
+        {MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(np.pad(np.full((1, 1), 800, np.uint16), ((1, HEIGHT - 2), (1, WIDTH - 2))))},
+         "params": {"roi": f"0,0,{WIDTH},{HEIGHT}", "size": 32}}, 422, "no_valid_depth"),
     "grey rgb": ({MULTIPART: {"rgb": png_bytes(GREY), "depth": GOOD_DEPTH}}, 422, "wrong_channels"),
     "RGBA rgb": ({MULTIPART: {"rgb": png_bytes(np.dstack([COLOUR, GREY])), "depth": GOOD_DEPTH}}, 422,
                  "wrong_channels"),
@@ -495,6 +499,10 @@ def test_requests_beyond_the_admission_capacity_get_503_with_retry_after(strict_
     response = post_good(strict_server.url)
     assert response.status_code == 503, response.text
     assert response.json()["error"] == "busy" and int(response.headers["retry-after"]) >= 1
+    # The Open Inference Protocol's infer holds a body and a worker too: the same admission.
+    tensor = {"inputs": [{"name": "rgbd", "shape": [1, 4, 32, 32], "datatype": "FP32", "data": [0.0] * 4096}]}
+    infer = httpx.post(strict_server.url + "/v2/models/cffgn/infer", json=tensor, timeout=10)
+    assert infer.status_code == 503 and infer.json()["error"] == "busy", infer.text
     _read_until_closed(holder)  # 408 once the stalled body times out: the place is free again
     assert_good(strict_server.url)
 

@@ -96,6 +96,22 @@ def test_json_body_with_base64_images(client, scene):
     assert math.hypot(result["grasps"][0]["x"] - CENTRE[0], result["grasps"][0]["y"] - CENTRE[1]) < 2.0
 
 
+def test_json_body_completes_and_overrides_the_query_string(client, scene):
+    rgb, depth = scene
+    images = {"rgb": base64.b64encode(png(rgb)).decode(), "depth": base64.b64encode(depth_tiff(depth)).decode()}
+    intrinsics = {"fx": 600.0, "fy": 600.0, "cx": 320.0, "cy": 240.0}
+    # Rules between parameters apply to the merged request: size=auto and a partial set of
+    # intrinsics in the query are completed by the body's fields.
+    for query, body in [("size=auto", intrinsics), ("fx=600", {k: v for k, v in intrinsics.items() if k != "fx"})]:
+        response = client.post(f"/grasp?{query}&maps=none", json={**images, **body})
+        assert response.status_code == 200, (query, response.text)
+        assert response.json()["grasps"][0]["camera"] is not None
+    response = client.post("/grasp?rotations=4&maps=none", json={**images, "rotations": 1})
+    assert response.status_code == 200 and response.json()["rotations"] == 1, response.text
+    # A multipart request has only the query: the same rules refuse it there.
+    assert_error(post_files(client, png(rgb), depth_png(depth), size="auto"), 422, "invalid_parameter")
+
+
 # ----------------------------------------------------------------- the mapping back
 @pytest.mark.parametrize("roi,size", [(ROI, SIZE), ("330,200,120,120", 96), ("250,100,300,280", 224), (None, 224)])
 def test_grasp_comes_back_in_the_pixels_of_the_image_as_sent(client, scene, roi, size):

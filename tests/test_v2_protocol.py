@@ -117,6 +117,27 @@ def test_binary_bodies_that_do_not_add_up_are_400s(server):
         assert set(answer.json()) == {"error"} and message in answer.json()["error"], answer.json()
 
 
+def test_values_json_cannot_carry_are_400s_not_500s(server):
+    url = server.url + "/v2/models/cffgn/infer"
+    count = 4 * 32 * 32
+
+    def tensor(data, **parameters):
+        return {"name": "rgbd", "shape": [1, 4, 32, 32], "datatype": "FP32", "data": data, "parameters": parameters}
+
+    nan_binary = np.zeros((1, 4, 32, 32), "<f4")
+    nan_binary[0, 0, 3, 3] = np.nan
+    for body, headers, message in [
+        # JSON null becomes NaN in an FP32 array; a network input never holds one.
+        (json.dumps({"inputs": [tensor([None] + [0.0] * (count - 1))]}).encode(), {}, "holds NaN or infinite"),
+        (*_binary_request([1, 4, 32, 32], nan_binary.tobytes()), "holds NaN or infinite"),
+        # Finite, but far outside the network's range: its outputs overflow.
+        (json.dumps({"inputs": [tensor([3e38] * count)]}).encode(), {}, "JSON cannot carry"),
+    ]:
+        answer = httpx.post(url, content=body, headers={"Content-Type": "application/json", **headers})
+        assert answer.status_code == 400, answer.text
+        assert message in answer.json()["error"], answer.json()
+
+
 def test_the_model_routes_need_the_api_key_where_there_is_one():
     from fastapi.testclient import TestClient
 
