@@ -103,6 +103,10 @@ async def _multipart_images(request: Request) -> tuple[bytes, bytes]:
                                  max_fields=16)
     except MultipartError as error:
         raise bad_request("invalid_multipart", f"the multipart body cannot be parsed: {error}") from None
+    misplaced = sorted(name for name, content in parts.items() if content is None and name in GraspParameters.model_fields)
+    if misplaced:  # curl -F top_k=3 would otherwise be ignored without a word
+        raise bad_request("misplaced_parameter", f"multipart field(s) {', '.join(misplaced)}: the parameters of a "
+                                                 "multipart request go in the query string")
     images = []
     for part in IMAGE_PARTS:
         if part not in parts:
@@ -116,8 +120,8 @@ async def _multipart_images(request: Request) -> tuple[bytes, bytes]:
 def _base64(value: str, part: str) -> bytes:
     if value.startswith("data:") and "," in value:  # tolerate a data URL
         value = value.split(",", 1)[1]
-    try:
-        return base64.b64decode(value, validate=True)
+    try:  # whitespace dropped first: the base64 command wraps its output at 76 columns
+        return base64.b64decode("".join(value.split()), validate=True)
     except (binascii.Error, ValueError):
         raise bad_request("invalid_base64", f"'{part}' is not valid base64") from None
 

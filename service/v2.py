@@ -303,13 +303,20 @@ def _input_arrays(request: InferenceRequest, binary: memoryview, served: ServedM
 
 def _requested_outputs(request: InferenceRequest, names: list[str]) -> list[tuple[str, bool]]:
     """(name, binary) of each output to return, in the order asked (all when none is named)."""
-    all_binary = bool(request.parameters.get("binary_data_output", False))
+    all_binary = _flag(request.parameters, "binary_data_output", False)
     if request.outputs is None:
         return [(name, all_binary) for name in names]
     unknown = [o.name for o in request.outputs if o.name not in names]
     if unknown:
         raise ProtocolError(400, f"unknown output(s) {unknown}; the model has {names}")
-    return [(o.name, bool(o.parameters.get("binary_data", all_binary))) for o in request.outputs]
+    return [(o.name, _flag(o.parameters, "binary_data", all_binary)) for o in request.outputs]
+
+
+def _flag(parameters: dict[str, Any], name: str, default: bool) -> bool:
+    value = parameters.get(name, default)
+    if not isinstance(value, bool):  # bool("false") would be True
+        raise ProtocolError(400, f"parameter '{name}' must be true or false, got {value!r}")
+    return value
 
 
 def _response(model_name: str, request: InferenceRequest, results: dict[str, np.ndarray],

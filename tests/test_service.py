@@ -110,6 +110,20 @@ def test_json_body_completes_and_overrides_the_query_string(client, scene):
     assert response.status_code == 200 and response.json()["rotations"] == 1, response.text
     # A multipart request has only the query: the same rules refuse it there.
     assert_error(post_files(client, png(rgb), depth_png(depth), size="auto"), 422, "invalid_parameter")
+    # ... and a parameter sent as a text field is refused, not silently left out.
+    misplaced = client.post("/grasp", files={"rgb": ("rgb.png", png(rgb)), "depth": ("d.tiff", depth_tiff(depth))},
+                            data={"top_k": "3"})
+    assert_error(misplaced, 400, "misplaced_parameter")
+    assert "top_k" in misplaced.json()["detail"]
+
+
+def test_json_base64_may_be_wrapped_as_the_base64_command_writes_it(client, scene):
+    rgb, depth = scene
+    wrapped = base64.encodebytes(png(rgb)).decode()  # 76 columns a line
+    assert "\n" in wrapped
+    response = client.post("/grasp", json={"rgb": wrapped, "depth": base64.b64encode(depth_tiff(depth)).decode(),
+                                           "maps": "none"})
+    assert response.status_code == 200, response.text
 
 
 # ----------------------------------------------------------------- the mapping back

@@ -74,5 +74,8 @@ def test_shares_outside_zero_to_one_are_refused(field, value):
 
 
 def test_cli_refuses_a_share_outside_its_range(tmp_path, capsys):
-    assert main(["--out", str(tmp_path / "out"), "--n", "1", "--level-surround", "2"]) == 1
-    assert "level_surround_prob must be in [0, 1]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:  # argparse's error, before any scene is made
+        main(["--out", str(tmp_path / "out"), "--n", "1", "--level-surround", "2"])
+    assert exit_info.value.code == 2
+    assert "argument --level-surround: must be in [0, 1], got 2" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -132,6 +132,9 @@ def test_values_json_cannot_carry_are_400s_not_500s(server):
         (*_binary_request([1, 4, 32, 32], nan_binary.tobytes()), "holds NaN or infinite"),
         # Finite, but far outside the network's range: its outputs overflow.
         (json.dumps({"inputs": [tensor([3e38] * count)]}).encode(), {}, "JSON cannot carry"),
+        # A string is not a flag: bool("false") would have sent binary outputs.
+        (json.dumps({"inputs": [tensor([0.0] * count)], "parameters": {"binary_data_output": "false"}}).encode(), {},
+         "must be true or false"),
     ]:
         answer = httpx.post(url, content=body, headers={"Content-Type": "application/json", **headers})
         assert answer.status_code == 400, answer.text

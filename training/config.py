@@ -10,7 +10,7 @@ import dataclasses
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, get_origin, get_type_hints
 
 from training.data.augment import AugmentConfig
 
@@ -89,23 +89,50 @@ def config_from_dict(raw: dict[str, Any]) -> TrainConfig:
     if unknown:
         raise ValueError(f"unknown config keys {unknown}; known keys: {sorted(known)}")
     raw = dict(raw)
+    data = raw.pop("data", [])
+    if not isinstance(data, list) or not all(isinstance(item, (dict, DataSource)) for item in data):
+        # Without a config file, `--set data.0.root=X` makes a table {"0": ...}, not a list of sources.
+        raise ValueError(f"data must be a list of [[data]] tables (kind, root), got {data!r}; "
+                         "--set data.N.KEY=VALUE can only change a [[data]] table of the --config file")
     sources = []
-    for i, item in enumerate(raw.pop("data", [])):
+    for i, item in enumerate(data):
         if isinstance(item, DataSource):
             sources.append(item)
             continue
         item = dict(item)
         if "kind" not in item or "root" not in item:
             raise ValueError(f"data[{i}] needs 'kind' and 'root', got {sorted(item)}")
-        kind, root = item.pop("kind"), item.pop("root")
-        options = item.pop("options", {}) | item
-        sources.append(DataSource(kind=kind, root=str(root), options=options))
+        kind, root, options = item.pop("kind"), item.pop("root"), item.pop("options", {})
+        if not isinstance(options, dict):
+            raise ValueError(f"data.{i}.options must be a table, got {options!r}")
+        sources.append(DataSource(kind=kind, root=str(root), options=options | item))
     cfg = TrainConfig(data=sources, **raw)
     validate(cfg)
     return cfg
 
 
+_TYPE_NAMES = {int: "a whole number", float: "a number", bool: "true or false", str: "a string",
+               dict: "a table", list: "a list"}
+
+
+def _check_types(obj: TrainConfig | DataSource, where: str = "") -> None:
+    """Each field against its annotation: TOML and --set give any type, and a wrong one fails deep in training."""
+    for name, hint in get_type_hints(type(obj)).items():
+        expected, value = get_origin(hint) or hint, getattr(obj, name)
+        if expected is float:  # an int is a number too (lr = 1); a bool is neither
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        else:
+            ok = isinstance(value, expected) and not (expected is int and isinstance(value, bool))
+        if not ok:
+            raise ValueError(f"{where}{name} must be {_TYPE_NAMES[expected]}, got {value!r}")
+
+
 def validate(cfg: TrainConfig) -> None:
+    _check_types(cfg)
+    for i, source in enumerate(cfg.data):
+        if not isinstance(source, DataSource):
+            raise ValueError(f"data.{i} must be a DataSource (kind, root), got {source!r}")
+        _check_types(source, f"data.{i}.")
     if cfg.split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {cfg.split!r}")
     if cfg.loss not in LOSSES:
@@ -114,7 +141,7 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"fold must be in [0, {cfg.folds}), got {cfg.fold}")
     if not 0 < cfg.val_fraction < 1:
         raise ValueError(f"val_fraction must be in (0, 1), got {cfg.val_fraction}")
-    if not isinstance(cfg.off_grasp_weight, (int, float)) or not 0 <= cfg.off_grasp_weight <= 1:
+    if not 0 <= cfg.off_grasp_weight <= 1:
         raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
     cfg.augment_config()  # its own checks, one place for the augmentations' ranges
     if cfg.init_weights and not Path(cfg.init_weights).is_file():
@@ -124,6 +151,9 @@ def validate(cfg: TrainConfig) -> None:
     for name in ("epochs", "batch_size", "patience"):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+    if cfg.max_batches_per_epoch < 0:
+        raise ValueError(f"max_batches_per_epoch must be 0 (the whole training set) or more, "
+                         f"got {cfg.max_batches_per_epoch}")
     if not cfg.data:
         raise ValueError("no dataset: add a [[data]] table (kind, root) to the config")
 
@@ -148,14 +178,18 @@ def load_config(path: str | Path | None, overrides: list[str] = ()) -> TrainConf
 
 
 def _set_path(raw: dict[str, Any], keys: list[str], value: Any) -> None:
+    """raw[k0][k1]... = value: missing tables on the way are made, list entries (data.N) must exist."""
     target: Any = raw
-    for key in keys[:-1]:
+    for depth, key in enumerate(keys):
+        where = ".".join(keys[:depth])
         if isinstance(target, list):
-            target = target[int(key)]
+            if not key.isdigit() or int(key) >= len(target):
+                raise ValueError(f"--set {'.'.join(keys)}: {where} has no entry {key!r}; "
+                                 f"its entries: {list(range(len(target)))}")
+            key = int(key)
+        elif not isinstance(target, dict):
+            raise ValueError(f"--set {'.'.join(keys)}: {where} is {target!r}, not a table")
+        if depth == len(keys) - 1:
+            target[key] = value
         else:
-            target = target.setdefault(key, {})
-    last = keys[-1]
-    if isinstance(target, list):
-        target[int(last)] = value
-    else:
-        target[last] = value
+            target = target[key] if isinstance(target, list) else target.setdefault(key, {})

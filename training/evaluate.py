@@ -409,6 +409,14 @@ def plot_predictions(samples: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _make_output_folder(option: str, folder: Path) -> None:
+    """Made before evaluating, so that a path that cannot be a folder fails now, not after the whole evaluation."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{option} {folder}: cannot make this folder ({exc.strerror})") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m training.evaluate", description=__doc__.split("\n\n")[0])
     parser.add_argument("--weights", required=True, type=Path, help="checkpoint (.pt) or a folder of fold runs")
@@ -433,6 +441,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"weights not found: {args.weights}")
         if not args.root.is_dir():
             raise ValueError(f"dataset root is not a folder: {args.root}")
+        for option, folder in (("--report", args.report), ("--misses", args.misses)):
+            if folder is not None:
+                _make_output_folder(option, folder)
         result = evaluate(args.weights, args.dataset, args.root, args.split, options, objects=args.objects,
                           miss_views=args.misses is not None, rotations=args.rotations)
     except (ValueError, FileNotFoundError, KeyError) as exc:

@@ -53,6 +53,9 @@ def load_candidate(path: Path, metric: str) -> Candidate:
     images = report.get("images") if isinstance(report, dict) else None
     if not images:
         raise ValueError(f"{path} has no per-image results: write it with python -m training.evaluate --report")
+    if not isinstance(images, list) or not all(isinstance(r, dict) for r in images):
+        raise ValueError(f"{path}: 'images' must be a list of objects, one per image (name, object, top1, top5), "
+                         "as python -m training.evaluate --report writes")
     lacking = sorted({key for r in images for key in ("name", "object", metric) if key not in r})
     if lacking:
         raise ValueError(f"{path}: per-image results lack {lacking}")

@@ -25,8 +25,26 @@ def _int_at_least(minimum: int):
     return parse
 
 
+def _number_from_zero(high: float, *, high_allowed: bool):
+    """An argparse type: a number from 0 to `high` (`high` itself only if `high_allowed`), refused before
+    any scene is made rather than by the generator once the progress bar runs."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (0 <= value <= high if high_allowed else 0 <= value < high):  # NaN fails both
+            raise argparse.ArgumentTypeError(f"must be in [0, {high:g}{']' if high_allowed else ')'}, got {text}")
+        return value
+
+    return parse
+
+
 _positive_int = _int_at_least(1)
 _seed = _int_at_least(0)
+_share = _number_from_zero(1.0, high_allowed=True)
+_end_margin = _number_from_zero(0.5, high_allowed=False)  # a margin of half the length from each end leaves nothing
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,12 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=FORMATS, default="cornell", help="file layout (default cornell)")
     p.add_argument("--objects-min", type=_positive_int, default=1, help="fewest objects per scene (default 1)")
     p.add_argument("--objects-max", type=_positive_int, default=4, help="most objects per scene (default 4, at most 12)")
-    p.add_argument("--end-margin", type=float, default=0.0, metavar="FRACTION",
+    p.add_argument("--end-margin", type=_end_margin, default=0.0, metavar="FRACTION",
                    help="no label within this fraction of an elongated part's length from its ends, "
                         "as annotators grasp (default 0: labels anywhere)")
-    p.add_argument("--coloured-tables", type=float, default=0.0, metavar="SHARE",
+    p.add_argument("--coloured-tables", type=_share, default=0.0, metavar="SHARE",
                    help="share of scenes whose table is one saturated colour, like a coloured foam board (default 0)")
-    p.add_argument("--level-surround", type=float, default=0.0, metavar="SHARE",
+    p.add_argument("--level-surround", type=_share, default=0.0, metavar="SHARE",
                    help="share of scenes with a smaller table and clutter of many colours level with it beyond "
                         "its edge: an edge in the colour alone (default 0: a floor well below the table)")
     p.add_argument("--contact-sheet", metavar="PATH", help="also write a PNG of the first scenes beside their grasps")
