@@ -73,12 +73,10 @@ def resampled(frame: Frame, factor: float) -> Frame:
     depth and mask by nearest neighbour, so no depth is invented)."""
     height, width = frame.depth.shape
     size = (max(1, round(width * factor)), max(1, round(height * factor)))
-    k = frame.intrinsics
     mask = None if frame.mask is None else \
         cv2.resize(frame.mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
     return Frame(frame.name, cv2.resize(frame.rgb, size, interpolation=cv2.INTER_LINEAR if factor > 1 else cv2.INTER_AREA),
-                 cv2.resize(frame.depth, size, interpolation=cv2.INTER_NEAREST),
-                 Intrinsics(k.fx * factor, k.fy * factor, k.cx * factor, k.cy * factor), mask)
+                 cv2.resize(frame.depth, size, interpolation=cv2.INTER_NEAREST), frame.intrinsics.scaled(factor), mask)
 
 
 def read_frames(root: Path) -> list[Frame]:
