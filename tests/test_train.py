@@ -191,3 +191,28 @@ def test_init_weights_starts_from_a_checkpoint_and_refuses_another_architecture(
     assert "init_weights" in capsys.readouterr().err
     assert train_main(_overrides(scenes, tmp_path / "y", f"init_weights={tmp_path / 'none.pt'}")) == 2
     assert "checkpoint not found" in capsys.readouterr().err
+
+
+def test_loader_workers_see_each_epochs_augmentations(scenes):
+    """The epoch seeds the augmentation; a data-loader worker must not keep the first epoch's."""
+    from types import SimpleNamespace
+
+    from training.data.cornell import CornellDataset
+    from training.data.torch_dataset import GraspTorchDataset
+    from training.sources import GraspConcat
+    from training.train import _train_loader
+
+    train_set = GraspConcat([GraspTorchDataset(CornellDataset(scenes), augment=True, seed=0)])
+    loader, _ = _train_loader(train_set, SimpleNamespace(seed=0, batch_size=2, workers=1),
+                              SimpleNamespace(distributed=False, world=1, rank=0))
+    def views() -> dict[int, torch.Tensor]:  # by image: the shuffle changes the order each pass
+        return {int(i): x for inputs, _, indices in loader for i, x in zip(indices, inputs)}
+
+    epochs = []
+    for epoch in range(2):
+        train_set.set_epoch(epoch)  # as training.train does before each epoch
+        epochs.append(views())
+    assert any(not torch.equal(epochs[0][i], epochs[1][i]) for i in epochs[0])
+    train_set.set_epoch(0)  # and the same epoch gives the same views again
+    again = views()
+    assert all(torch.equal(again[i], epochs[0][i]) for i in again)

@@ -208,7 +208,9 @@ def _train_loader(train_set, cfg: TrainConfig, rt: Runtime) -> tuple[DataLoader,
         num_workers=cfg.workers,
         drop_last=len(train_set) > cfg.batch_size * rt.world,
         generator=torch.Generator().manual_seed(cfg.seed),
-        persistent_workers=cfg.workers > 0,
+        # Not persistent: a worker keeps the dataset as it was when it started, so persistent ones
+        # would never see set_epoch and every epoch would repeat the first one's augmentations.
+        persistent_workers=False,
     )
     return loader, sampler
 
