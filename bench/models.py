@@ -22,10 +22,11 @@ CACHE_ENV = "CFFGN_BENCH_CACHE"
 class ModelFile:
     arch: str
     path: Path
-    source: str  # "shipped" or "fresh" (randomly initialised, seed 0): said in every report
+    source: str  # "shipped", "given" (--model) or "fresh" (randomly initialised, seed 0): said in every report
 
     def describe(self) -> str:
-        origin = "the shipped model" if self.source == "shipped" else "freshly initialised weights (seed 0)"
+        origin = {"shipped": "the shipped model", "given": "the given file"}.get(
+            self.source, "freshly initialised weights (seed 0)")
         return f"{self.arch}: {self.path.name} ({origin})"  # the file, not where this machine keeps it
 
 

@@ -122,9 +122,10 @@ def check_parity(model: nn.Module, onnx_path: Path, cases=PARITY_CASES,
         for name, e, g in zip(OUTPUT_NAMES, expected, got):
             if g.shape != e.shape:
                 raise ParityError(f"output {name}: ONNX shape {g.shape} differs from PyTorch {e.shape}")
-        diff = max(float(np.max(np.abs(e - g))) for e, g in zip(expected, got))
+        # np.max over an array keeps a NaN (Python's max would skip it): a NaN output must fail.
+        diff = float(np.max([np.max(np.abs(e - g)) for e, g in zip(expected, got)]))
         results.append(ParityResult(batch, height, width, diff))
-    worst = max(results, key=lambda r: r.max_abs_diff)
+    worst = results[int(np.argmax([r.max_abs_diff for r in results]))]  # argmax stops at the first NaN
     if not worst.max_abs_diff <= tolerance:
         raise ParityError(f"ONNX and PyTorch differ by more than {tolerance:g}: {worst}")
     return results

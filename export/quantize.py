@@ -111,6 +111,7 @@ def quantize_report(fp32_path: Path, sources: list, threads: int = 0) -> int:
         print("error: the calibration datasets hold no image", file=sys.stderr)
         return 2
     calibration = items[::2]
+    out.unlink(missing_ok=True)  # an int8 file of earlier weights must not stay beside these
     with tempfile.TemporaryDirectory(dir=out.parent) as scratch:
         candidate = quantize_model(fp32_path, Path(scratch) / out.name, calibration)
         fp32, int8 = _session(fp32_path, threads), _session(candidate, threads)

@@ -110,6 +110,19 @@ def test_parity_check_fails_on_a_different_model(exported_cffgn):
         check_parity(same, exported_cffgn, cases=((1, 64, 64),), tolerance=0.0)
 
 
+def test_parity_check_fails_on_a_nan_in_any_output_and_any_case(exported_cffgn):
+    torch.manual_seed(0)
+    same = build_model("cffgn").eval()
+
+    class NaNSin2AtTheSecondSize(torch.nn.Module):  # NaN neither in the first output nor the first case
+        def forward(self, x):
+            q, cos2, sin2, width = same(x)
+            return q, cos2, (sin2 * float("nan") if x.shape[-1] == 96 else sin2), width
+
+    with pytest.raises(ParityError, match="nan"):
+        check_parity(NaNSin2AtTheSecondSize(), exported_cffgn, cases=((1, 64, 64), (1, 64, 96)))
+
+
 def test_cli_errors_are_clear(tmp_path, capsys):
     assert export_main(["--weights", str(tmp_path / "none.pt"), "--out", str(tmp_path / "a.onnx")]) == 2
     assert "not found" in capsys.readouterr().err
@@ -143,12 +156,13 @@ def test_service_serves_the_exported_model(exported_cffgn, sample_data):
 def test_int8_reports_accuracy_and_speed_and_keeps_it_only_where_faster(exported_cffgn, sample_data, capsys):
     from export.quantize import quantize_report
 
+    int8 = exported_cffgn.with_name(exported_cffgn.stem + ".int8.onnx")
+    int8.write_bytes(b"an int8 file of earlier weights")  # must not survive this export
     code = quantize_report(exported_cffgn, [f"cornell:{sample_data / 'cornell'}"], threads=1)
     printed = capsys.readouterr().out
     assert code == 0, printed
     assert "int8: accuracy" in printed and "change" in printed
     speedup = float(printed.split("speed-up x")[1].split()[0])
-    int8 = exported_cffgn.with_name(exported_cffgn.stem + ".int8.onnx")
     assert int8.exists() == (speedup > 1.0)
     if int8.exists():
         metadata = _metadata(int8)

@@ -144,11 +144,12 @@ def test_uploaded_files_are_detected_and_a_bad_upload_says_why(server, browser, 
     browser.save_screenshot(str(artifacts_dir() / "page-upload.png"))
     _check_page(state, _api_grasps(server, rgb_path.read_bytes(), depth_path.read_bytes(), top_k=3), server.url, 320, 240)
 
-    # The depth image as the colour image: the service's 422 message reaches the person.
-    browser.get(server.url + "/")
+    # The depth image as the colour image, on the same page: the service's 422 message reaches the
+    # person, and the previous answer no longer shows as if it were this one's.
     browser.find_element(By.ID, "rgb-file").send_keys(str(depth_path))
     browser.find_element(By.ID, "depth-file").send_keys(str(depth_path))
     browser.find_element(By.ID, "run").click()
     assert _wait_for(browser, RESULT_STATE) == "error", _status(browser)
     message = browser.execute_script("return document.getElementById('status').textContent")
     assert "422 wrong_bit_depth" in message and "8-bit" in message, message
+    assert browser.execute_script("return document.getElementById('result').hidden") is True

@@ -1,6 +1,7 @@
 """Training, evaluation and ablation on tiny synthetic data in Cornell's file format."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -216,3 +217,16 @@ def test_loader_workers_see_each_epochs_augmentations(scenes):
     train_set.set_epoch(0)  # and the same epoch gives the same views again
     again = views()
     assert all(torch.equal(again[i], epochs[0][i]) for i in again)
+
+
+def test_object_wise_folds_without_object_ids_are_reported_as_blocks(scenes, tmp_path, capsys):
+    no_ids = tmp_path / "no-ids"
+    shutil.copytree(scenes, no_ids, ignore=shutil.ignore_patterns("z.txt"))
+    runs = tmp_path / "runs"
+    assert train_main(_overrides(no_ids, runs, "epochs=1", "split=object", "max_batches_per_epoch=1")
+                      + ["--all-folds"]) == 0
+    capsys.readouterr()
+    assert evaluate_main(["--weights", str(runs), "--dataset", "cornell", "--root", str(no_ids),
+                          "--split", "object", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["split"] == "object (no object ids: folds are blocks of image numbers)"

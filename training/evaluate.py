@@ -48,7 +48,7 @@ from training.data.cornell import read_object_file
 from training.intervals import accuracy_summary, format_summary
 from training.model import count_parameters
 from training.predict import evaluate_items, to_maps
-from training.sources import fold_indices, open_source, test_dataset
+from training.sources import open_source, run_split, test_dataset
 
 DATASETS = ("cornell", "jacquard", "synthetic")
 TOP_K = 5  # decoded peaks scored per image (top-k "any correct", k = 1..TOP_K)
@@ -95,6 +95,7 @@ def evaluate(weights: Path, dataset: str, root: Path, split: str | None, options
     ids = object_ids_for(source, objects)
     folds, images, model = [], [], None
     samples, views = [], {}
+    blocks = False  # object-wise folds that had no object ids to go by
     for fold, ckpt in enumerate(_fold_checkpoints(weights) if split else [weights]):
         model, config = load_checkpoint(ckpt)
         if split:
@@ -102,7 +103,8 @@ def evaluate(weights: Path, dataset: str, root: Path, split: str | None, options
             if trained.get("split") != split:
                 raise ValueError(f"{ckpt} was trained with split={trained.get('split')!r}, not {split!r}: "
                                  "its test fold would overlap its training images")
-            indices = fold_indices(source, split, trained["folds"], trained["fold"], trained["seed"])
+            held_out = run_split(source, split, trained["folds"], trained["fold"], trained["seed"])
+            indices, blocks = list(held_out.test), blocks or held_out.object_blocks
         else:
             indices = list(range(len(source)))
         data = test_dataset(source, indices, kind, size=config.get("input_size", 224))
@@ -123,7 +125,8 @@ def evaluate(weights: Path, dataset: str, root: Path, split: str | None, options
         "arch": config["arch"],
         "dataset": dataset,
         "root": str(root),
-        "split": split or "all",
+        # Blocks of image numbers can hold one object on both sides: the figure must say so.
+        "split": (split or "all") + (" (no object ids: folds are blocks of image numbers)" if blocks else ""),
         "rotations": rotations,
         "accuracy": statistics.fmean(accuracies),
         "std": statistics.pstdev(accuracies) if len(accuracies) > 1 else 0.0,

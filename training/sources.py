@@ -17,7 +17,7 @@ from training.config import TrainConfig
 from training.data.augment import AugmentConfig
 from training.data.cornell import CornellDataset
 from training.data.jacquard import JacquardDataset
-from training.data.splits import make_split
+from training.data.splits import Split, make_split
 from training.data.torch_dataset import GraspTorchDataset
 
 LOADERS = {"cornell": CornellDataset, "jacquard": JacquardDataset}
@@ -32,9 +32,9 @@ def open_source(kind: str, root: str | Path, options: dict | None = None):
     return LOADERS[kind](root, **(options or {}))
 
 
-def fold_indices(source, split: str, folds: int, fold: int, seed: int) -> list[int]:
-    """The test fold of a run: the same call training made, so it is exactly the held-out images."""
-    return list(make_split(source, split, fold, folds, seed).test)
+def run_split(source, split: str, folds: int, fold: int, seed: int) -> Split:
+    """The split of a run: the same call training made, so its test fold is exactly the held-out images."""
+    return make_split(source, split, fold, folds, seed)
 
 
 class GraspConcat(ConcatDataset):

@@ -187,6 +187,7 @@ async function detect(rgb, depth) {
   const status = $("status");
   status.className = "busy";
   status.textContent = "Detecting...";
+  $("result").hidden = true; // an earlier answer must not stand for this request if it fails
   const form = new FormData();
   form.append("rgb", rgb, rgb.name || "rgb.png");
   form.append("depth", depth, depth.name || "depth.png");
