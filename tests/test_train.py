@@ -230,3 +230,16 @@ def test_object_wise_folds_without_object_ids_are_reported_as_blocks(scenes, tmp
                           "--split", "object", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["split"] == "object (no object ids: folds are blocks of image numbers)"
+
+
+@pytest.mark.parametrize("every_epoch", [True, False])
+def test_augment_every_epoch_decides_whether_the_views_are_redrawn(scenes, tmp_path, monkeypatch, every_epoch):
+    from training.sources import GraspConcat
+
+    epochs_set = []
+    original = GraspConcat.set_epoch
+    monkeypatch.setattr(GraspConcat, "set_epoch", lambda self, epoch: (epochs_set.append(epoch), original(self, epoch)))
+    assert train_main(_overrides(scenes, tmp_path / "run", "epochs=2", "max_batches_per_epoch=1",
+                                 f"augment_every_epoch={str(every_epoch).lower()}")) == 0
+    # Without set_epoch the dataset stays at epoch 0: each image keeps its first draw.
+    assert epochs_set == ([0, 1] if every_epoch else [])

@@ -53,6 +53,9 @@ class TrainConfig:
     colour_dropout: float = 0.0  # augmentation: probability of a view with flat grey colour (depth only)
     random_window: float = 0.0  # augmentation: probability of a view anywhere in the image, not on the grasps
     colour_patches: float = 0.0  # augmentation: probability of flat-coloured shapes painted on the colour only
+    # New augmentation draws each epoch; false keeps each image's first draw for the whole run (how
+    # the shipped model was trained, and measured no worse on real images: docs/training.md).
+    augment_every_epoch: bool = True
     init_weights: str = ""     # start from this checkpoint's weights (fine-tuning); same architecture
     input_size: int = 224
     workers: int = 0

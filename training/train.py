@@ -150,7 +150,7 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
         started = time.perf_counter()
         if sampler is not None:
             sampler.set_epoch(epoch)
-        if hasattr(train_set, "set_epoch"):
+        if cfg.augment_every_epoch:
             train_set.set_epoch(epoch)  # per-epoch augmentation, deterministic by seed
         train_loss = _train_one_epoch(net, loader, optimiser, precision, cfg, rt, f"epoch {epoch + 1}/{cfg.epochs}")
         scheduler.step()
