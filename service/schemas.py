@@ -203,7 +203,8 @@ class GraspJSONRequest(GraspOptions):
                                  "pixels with rgb_encoding.")
     depth: str = Field(description="Base64 of the depth: 16-bit PNG, float32 TIFF (metres) or .npy, or of the raw "
                                    "pixels with depth_encoding.")
-    roi: str | Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=4, max_length=4)] | None = Field(
+    roi: Annotated[str, Field(pattern=ROI_PATTERN)] | Annotated[list[Annotated[int, Field(ge=0)]],
+                                                          Field(min_length=4, max_length=4)] | None = Field(
         None, examples=[[208, 128, 224, 224], ROI_AUTO],
         description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent, or 'auto' (see the query parameter).")
     camera_to_base: str | Annotated[list[float], Field(min_length=16, max_length=16)] | None = Field(

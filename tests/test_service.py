@@ -108,6 +108,8 @@ def test_json_body_completes_and_overrides_the_query_string(client, scene):
         assert response.json()["grasps"][0]["camera"] is not None
     response = client.post("/grasp?rotations=4&maps=none", json={**images, "rotations": 1})
     assert response.status_code == 200 and response.json()["rotations"] == 1, response.text
+    # A roi string in the body follows the query's pattern: integers only.
+    assert_error(client.post("/grasp", json={**images, "roi": "1e2,0,10,10"}), 422, "invalid_parameter")
     # A multipart request has only the query: the same rules refuse it there.
     assert_error(post_files(client, png(rgb), depth_png(depth), size="auto"), 422, "invalid_parameter")
     # ... and a parameter sent as a text field is refused, not silently left out.
