@@ -90,6 +90,7 @@ synthetic: $(DEV_STAMP)
 
 # Two stages: from scratch (runs/synthetic), then fine-tuned with the depth tilt and colour cast
 # (runs/synthetic-tilt/epoch<N>); the real development set chooses the epoch (models/README.md).
+# SET overrides stage 1 only (stage 2 reads runs/synthetic/best.pt and data/synthetic as written).
 train-shipped: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config training/configs/synthetic.toml $(foreach s,$(SET),--set $(s))
 	$(BIN)/python -m training.train --config training/configs/synthetic-tilt.toml
