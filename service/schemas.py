@@ -133,6 +133,17 @@ class GraspParameters(BaseModel):
         "finger_depth", None, description="How far below the object's top the fingertips must reach, metres "
                                           "(default CFFGN_GRIPPER_FINGER_DEPTH).")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _no_booleans_for_numbers(cls, data):
+        # JSON true would pass as 1 (pydantic's lax bool -> int): top_k=true is a mistake, not 1.
+        if isinstance(data, dict):
+            for name, value in data.items():
+                field = cls.model_fields.get(name)
+                if isinstance(value, bool) and field is not None and field.annotation is not bool:
+                    raise ValueError(f"{name} must be a number or a string, not {str(value).lower()}")
+        return data
+
     @field_validator("roi")
     @classmethod
     def _roi(cls, value):

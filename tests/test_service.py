@@ -110,6 +110,12 @@ def test_json_body_completes_and_overrides_the_query_string(client, scene):
     assert response.status_code == 200 and response.json()["rotations"] == 1, response.text
     # A roi string in the body follows the query's pattern: integers only.
     assert_error(client.post("/grasp", json={**images, "roi": "1e2,0,10,10"}), 422, "invalid_parameter")
+    # JSON booleans are not numbers (pydantic would take true as 1); checks is the one flag.
+    for field in ("top_k", "rotations", "size"):
+        refused = client.post("/grasp", json={**images, field: True})
+        assert_error(refused, 422, "invalid_parameter")
+        assert field in refused.json()["detail"]
+    assert client.post("/grasp", json={**images, "checks": False, "maps": "none"}).status_code == 200
     # A multipart request has only the query: the same rules refuse it there.
     assert_error(post_files(client, png(rgb), depth_png(depth), size="auto"), 422, "invalid_parameter")
     # ... and a parameter sent as a text field is refused, not silently left out.
