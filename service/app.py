@@ -137,18 +137,15 @@ async def _json_request(request: Request, query: GraspParameters) -> tuple[bytes
     missing = [part for part in IMAGE_PARTS if part not in document]
     if missing:
         raise bad_request("missing_part", f"JSON field(s) {', '.join(missing)} missing (base64 of the images)")
-    # Parameters may come in the query string too; the JSON body's win.
-    merged = {**query.model_dump(exclude_unset=True), **document}
-    try:
-        parsed = GraspJSONRequest.model_validate(merged)
-    except ValidationError as error:
-        raise unprocessable("invalid_parameter", validation_message(error.errors())) from None
+    parsed = _complete(query, GraspJSONRequest, document)  # the query string may hold parameters too
     return _base64(parsed.rgb, "rgb"), _base64(parsed.depth, "depth"), parsed
 
 
-def _complete(query: GraspParameters) -> GraspOptions:
+def _complete(query: GraspParameters, model: type[GraspOptions] = GraspOptions, body: dict | None = None):
+    """The query's parameters, with the JSON body's fields over them, checked whole (the rules between
+    parameters included)."""
     try:
-        return GraspOptions.model_validate(query.model_dump(exclude_unset=True))
+        return model.model_validate({**query.model_dump(exclude_unset=True), **(body or {})})
     except ValidationError as error:
         raise unprocessable("invalid_parameter", validation_message(error.errors())) from None
 

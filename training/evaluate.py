@@ -45,10 +45,11 @@ from grasp.rectangle import Grasp
 from grasp.rotations import ROTATION_CHOICES
 from training.checkpoint import load_checkpoint
 from training.data.cornell import read_object_file
+from training.data.splits import make_split
 from training.intervals import accuracy_summary, format_summary
 from training.model import count_parameters
 from training.predict import evaluate_items, to_maps
-from training.sources import open_source, run_split, test_dataset
+from training.sources import open_source, test_dataset
 
 DATASETS = ("cornell", "jacquard", "synthetic")
 TOP_K = 5  # decoded peaks scored per image (top-k "any correct", k = 1..TOP_K)
@@ -103,7 +104,8 @@ def evaluate(weights: Path, dataset: str, root: Path, split: str | None, options
             if trained.get("split") != split:
                 raise ValueError(f"{ckpt} was trained with split={trained.get('split')!r}, not {split!r}: "
                                  "its test fold would overlap its training images")
-            held_out = run_split(source, split, trained["folds"], trained["fold"], trained["seed"])
+            # The call training made: its test fold is exactly the held-out images.
+            held_out = make_split(source, split, trained["fold"], trained["folds"], trained["seed"])
             indices, blocks = list(held_out.test), blocks or held_out.object_blocks
         else:
             indices = list(range(len(source)))

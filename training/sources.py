@@ -17,7 +17,7 @@ from training.config import TrainConfig
 from training.data.augment import AugmentConfig
 from training.data.cornell import CornellDataset
 from training.data.jacquard import JacquardDataset
-from training.data.splits import Split, make_split
+from training.data.splits import make_split
 from training.data.torch_dataset import GraspTorchDataset
 
 LOADERS = {"cornell": CornellDataset, "jacquard": JacquardDataset}
@@ -30,11 +30,6 @@ def open_source(kind: str, root: str | Path, options: dict | None = None):
     if not Path(root).is_dir():
         raise ValueError(f"{kind} dataset root is not a folder: {root}")
     return LOADERS[kind](root, **(options or {}))
-
-
-def run_split(source, split: str, folds: int, fold: int, seed: int) -> Split:
-    """The split of a run: the same call training made, so its test fold is exactly the held-out images."""
-    return make_split(source, split, fold, folds, seed)
 
 
 class GraspConcat(ConcatDataset):
