@@ -6,7 +6,8 @@ real Cornell images with the checks off and on.
 Everything runs through ``service.pipeline.predict_checked`` (the ONNX model through
 ``service.runner.GraspRunner``, the checks and the ranking exactly as POST /grasp does after decoding).
 
-Realcam frames (``--root``, the layout of /work/shared/data/realcam), four views (``VIEWS``): the
+Realcam frames (``--root``, default ``$CFFGN_SAMPLE_DATA/realcam``: one folder per frame with
+``rgb.png``, ``depth.tiff`` and ``camera_info.yaml``, some with ``mask.png``), four views (``VIEWS``): the
 whole frame at its own resolution (size=native) and at size=auto, and roi=auto (the square around
 the objects found in the depth, ``grasp.region``) at its own resolution and at size=auto.
 ``--resample F`` first resamples every frame (and its intrinsics) as a camera of F times the
@@ -17,7 +18,7 @@ both fingers can go down beside the object (``grasp.checks``). With the checks o
 the same depth tests as this judge, so only the mask part is an independent measurement: it is
 reported on its own for the frames that have masks.
 
-Cornell (``--cornell``, pcdXXXXcpos.txt images): the Cornell protocol's ROI, the 224 x 224 window
+Cornell (``--cornell``, default ``$CFFGN_SAMPLE_DATA/cornell-dev/01``, pcdXXXXcpos.txt images): the Cornell protocol's ROI, the 224 x 224 window
 centred on the mean of the labelled centres kept inside the image, at size 224; no intrinsics, so
 the checks are the pixel-space ones. A prediction succeeds when ``grasp.metric.grasp_success``
 matches it to a labelled rectangle.
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,8 +52,10 @@ from service.schemas import GraspOptions
 from service.settings import DEFAULT_MODEL
 from training.intervals import wilson_interval  # numpy only, no torch
 
-DEFAULT_REALCAM = Path("/work/shared/data/realcam")
-DEFAULT_CORNELL = Path("/work/shared/data/cornell-dev/01")
+# The real data lives outside the repository; the defaults follow the tests' variable.
+SAMPLE_ENV = "CFFGN_SAMPLE_DATA"
+REALCAM_UNDER_SAMPLES = "realcam"
+CORNELL_UNDER_SAMPLES = "cornell-dev/01"
 # view name -> (roi, size) of POST /grasp; roi None = the whole frame
 VIEWS = {"whole frame": (None, "native"), "whole frame, size=auto": (None, "auto"), "roi=auto": ("auto", "native"),
          "roi=auto, size=auto": ("auto", "auto")}
@@ -230,9 +234,9 @@ def contact_sheet(frames: list[Frame], results: dict, view: str) -> np.ndarray:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="ONNX model (default: the shipped one)")
-    parser.add_argument("--root", type=Path, default=DEFAULT_REALCAM, help="realcam frames")
-    parser.add_argument("--cornell", default=str(DEFAULT_CORNELL),
-                        help="Cornell images with cpos rectangles ('' to skip)")
+    parser.add_argument("--root", type=Path, help=f"realcam frames (default: ${SAMPLE_ENV}/{REALCAM_UNDER_SAMPLES})")
+    parser.add_argument("--cornell", help=f"Cornell images with cpos rectangles ('' to skip; default: "
+                                          f"${SAMPLE_ENV}/{CORNELL_UNDER_SAMPLES})")
     parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
                         help="contact sheet PNG to write")
     parser.add_argument("--sheet-view", choices=VIEWS, default="roi=auto, size=auto",
@@ -245,6 +249,17 @@ def main(argv=None) -> int:
                         help="average the maps over this many quarter turns of the input, or auto (POST /grasp's "
                              "rotations and its default: 4 for network inputs up to 256 x 256 pixels)")
     args = parser.parse_args(argv)
+    samples = os.environ.get(SAMPLE_ENV)
+    if args.root is None or args.cornell is None:
+        if not samples:
+            parser.error(f"give --root and --cornell, or set ${SAMPLE_ENV} to the folder that holds "
+                         f"{REALCAM_UNDER_SAMPLES}/ and {CORNELL_UNDER_SAMPLES}/")
+        args.root = args.root or Path(samples) / REALCAM_UNDER_SAMPLES
+        args.cornell = str(Path(samples) / CORNELL_UNDER_SAMPLES) if args.cornell is None else args.cornell
+    if not args.root.is_dir():
+        parser.error(f"--root {args.root} is not a folder")
+    if args.cornell and not Path(args.cornell).is_dir():
+        parser.error(f"--cornell {args.cornell} is not a folder")
     if not 0.25 <= args.resample <= 4:
         parser.error(f"--resample must be within 0.25-4, got {args.resample}")
 

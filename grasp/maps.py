@@ -5,7 +5,10 @@ cos / sin of twice the grasp angle, and ``width`` = opening in pixels / ``WIDTH_
 
 * ``draw_targets`` rasterises ground-truth grasps: each rectangle's middle third along the opening
   axis (length/3 x full jaw size) gets Q = 1, its angle and its opening; later rectangles overwrite
-  earlier ones where they overlap.
+  earlier ones where they overlap. ``q_target="gaussian"`` draws Q over the same pixels as a
+  Gaussian bump peaking at 1 on the rectangle's centre (0.61 at the middle third's ends and at the
+  jaws' edges; the Gaussian grasp representation of Cao et al., 2022), and where rectangles overlap
+  the one with the higher Q there gives all four maps.
 * ``smooth`` blurs the network outputs (sigma 2 on Q, sigma 2 on cos/sin *before* atan2, sigma 1
   on width) and returns ``(q, angle, length_px)``.
 * ``decode`` returns the grasps at the local maxima of the smoothed Q, at least ``min_distance``
@@ -111,8 +114,12 @@ def _check_shape(shape) -> tuple[int, int]:
     return h, w
 
 
-def _middle_third_mask(g: Grasp, h: int, w: int) -> tuple[slice, slice, np.ndarray] | None:
-    """Pixels (centres at integer coordinates) inside the middle third of ``g``, within its bounding box."""
+Q_TARGETS = ("middle_third", "gaussian")
+
+
+def _middle_third(g: Grasp, h: int, w: int, q_target: str):
+    """Pixels (centres at integer coordinates) inside the middle third of ``g``, within its bounding
+    box, and their target Q: ``(rows, cols, inside, q)`` or None."""
     reach = 0.5 * np.hypot(g.length / 3.0, g.width) + 1.0
     r0, r1 = max(int(np.floor(g.y - reach)), 0), min(int(np.ceil(g.y + reach)) + 1, h)
     c0, c1 = max(int(np.floor(g.x - reach)), 0), min(int(np.ceil(g.x + reach)) + 1, w)
@@ -130,27 +137,38 @@ def _middle_third_mask(g: Grasp, h: int, w: int) -> tuple[slice, slice, np.ndarr
         if not (r0 <= r < r1 and c0 <= c < c1):
             return None
         inside[r - r0, c - c0] = True
-    return slice(r0, r1), slice(c0, c1), inside
+    if q_target == "gaussian":
+        # One sigma at the middle third's ends along the opening and at the jaws' edges across it.
+        q = np.exp(-0.5 * ((along / max(g.length / 6.0, 0.5)) ** 2 + (across / max(g.width / 2.0, 0.5)) ** 2))
+    else:
+        q = np.ones(inside.shape)
+    return slice(r0, r1), slice(c0, c1), inside, q.astype(np.float32)
 
 
-def draw_targets(grasps: Sequence[Grasp], shape) -> GraspMaps:
+def draw_targets(grasps: Sequence[Grasp], shape, q_target: str = "middle_third") -> GraspMaps:
     """Training targets for ``grasps`` on an image of ``shape`` ``(H, W)``.
 
     A pixel belongs to a rectangle's middle third when its centre lies inside it (exact test in
-    the rectangle's frame). Invalid (NaN) grasps are skipped; later grasps overwrite earlier ones.
+    the rectangle's frame). Invalid (NaN) grasps are skipped. ``q_target`` (``Q_TARGETS``) is the
+    Q profile over those pixels; where rectangles overlap, a later one overwrites an earlier one
+    where its Q is at least as high.
     """
+    if q_target not in Q_TARGETS:
+        raise ValueError(f"q_target must be one of {Q_TARGETS}, got {q_target!r}")
     h, w = _check_shape(shape)
     maps = [np.zeros((h, w), np.float32) for _ in MAP_NAMES]
     for g in grasps:
         if not g.is_valid or g.length <= 0 or g.width <= 0:
             continue
-        region = _middle_third_mask(g, h, w)
+        region = _middle_third(g, h, w, q_target)
         if region is None:
             continue
-        rows, cols, inside = region
-        values = (1.0, np.cos(2 * g.angle), np.sin(2 * g.angle), min(g.length / WIDTH_SCALE, 1.0))
+        rows, cols, inside, q = region
+        take = inside & (q >= maps[0][rows, cols])
+        values = (q, np.cos(2 * g.angle), np.sin(2 * g.angle), min(g.length / WIDTH_SCALE, 1.0))
         for target, value in zip(maps, values):
-            target[rows, cols][inside] = value
+            window = target[rows, cols]
+            window[take] = value[take] if isinstance(value, np.ndarray) else value
     return GraspMaps(*maps)
 
 

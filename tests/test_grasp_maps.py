@@ -23,6 +23,30 @@ def test_targets_middle_third_values():
     assert maps.q.dtype == np.float32 and maps.shape == (224, 224)
 
 
+def test_gaussian_q_target_profile_on_the_same_pixels():
+    g = Grasp(100, 80, 0.0, 60, 20)
+    flat, bump = draw_targets([g], (224, 224)), draw_targets([g], (224, 224), q_target="gaussian")
+    assert np.array_equal(flat.q > 0, bump.q > 0)
+    assert bump.q[80, 100] == pytest.approx(1.0)
+    # One sigma at the middle third's ends (10 px along the opening) and at the jaws' edges.
+    assert bump.q[80, 110] == pytest.approx(math.exp(-0.5), abs=1e-6)
+    assert bump.q[70, 100] == pytest.approx(math.exp(-0.5), abs=1e-6)
+    assert bump.q[70, 110] == pytest.approx(math.exp(-1.0), abs=1e-6)
+    for name in ("cos2", "sin2", "width"):
+        assert np.array_equal(getattr(flat, name), getattr(bump, name))
+
+
+def test_gaussian_q_target_overlap_keeps_the_nearer_centre():
+    across = Grasp(100, 80, 0.0, 60, 20)
+    tilted = Grasp(104, 80, math.radians(90), 60, 20)  # later, its centre 4 px to the right
+    maps = draw_targets([across, tilted], (224, 224), q_target="gaussian")
+    assert maps.cos2[80, 99] == pytest.approx(1.0)      # nearer the first centre: the first's angle
+    assert maps.cos2[80, 105] == pytest.approx(-1.0)    # nearer the second's
+    assert maps.q[80, 99] == pytest.approx(draw_targets([across], (224, 224), "gaussian").q[80, 99])
+    with pytest.raises(ValueError, match="q_target"):
+        draw_targets([across], (224, 224), q_target="cone")
+
+
 def test_targets_angle_encoding_and_clipping():
     g = Grasp(50, 50, math.radians(60), 400, 30)  # opening beyond WIDTH_SCALE: clipped to 1
     maps = draw_targets([g], (100, 100))

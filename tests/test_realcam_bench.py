@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.realcam import VIEWS, read_frames, run_cornell, run_realcam, wilson_interval
+from bench.realcam import SAMPLE_ENV, VIEWS, main, read_frames, run_cornell, run_realcam, wilson_interval
 from grasp.checks import Gripper
 from service.runner import GraspRunner
 from service.settings import DEFAULT_MODEL
@@ -24,6 +24,17 @@ def test_wilson_interval_matches_the_textbook_values():
     assert (round(low, 3), round(high, 3)) == (0.118, 0.488)
     assert wilson_interval(19, 19)[1] == pytest.approx(1.0) and wilson_interval(0, 19)[0] == 0.0
     assert wilson_interval(19, 19)[0] == pytest.approx(0.832, abs=1e-3)
+
+
+def test_the_data_comes_from_the_arguments_or_the_sample_variable(monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv(SAMPLE_ENV, raising=False)
+    with pytest.raises(SystemExit) as stopped:
+        main([])
+    assert stopped.value.code == 2 and f"set ${SAMPLE_ENV}" in capsys.readouterr().err
+    monkeypatch.setenv(SAMPLE_ENV, str(tmp_path))  # a folder without realcam/ in it
+    with pytest.raises(SystemExit) as stopped:
+        main([])
+    assert stopped.value.code == 2 and f"--root {tmp_path / 'realcam'} is not a folder" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

@@ -243,3 +243,17 @@ def test_augment_every_epoch_decides_whether_the_views_are_redrawn(scenes, tmp_p
                                  f"augment_every_epoch={str(every_epoch).lower()}")) == 0
     # Without set_epoch the dataset stays at epoch 0: each image keeps its first draw.
     assert epochs_set == ([0, 1] if every_epoch else [])
+
+
+def test_q_target_reaches_the_training_targets(scenes):
+    from training.sources import build_split_datasets
+    base = {"data": [{"kind": "cornell", "root": str(scenes)}], "folds": 5, "val_fraction": 0.25, "augment": False}
+    flat_config, bump_config = config_from_dict(base), config_from_dict({**base, "q_target": "gaussian"})
+    validate(flat_config), validate(bump_config)
+    flat_set, _, _ = build_split_datasets(flat_config)
+    bump_set, _, _ = build_split_datasets(bump_config)
+    flat, bump = flat_set[0][1][0], bump_set[0][1][0]
+    assert torch.equal(flat > 0, bump > 0) and set(flat.unique().tolist()) == {0.0, 1.0}
+    assert 0 < bump[bump > 0].min() < 0.9 and bump.max() == pytest.approx(1.0, abs=0.05)
+    with pytest.raises(ValueError, match="q_target must be one of"):
+        validate(config_from_dict({**base, "q_target": "cone"}))

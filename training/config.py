@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_origin, get_type_hints
 
+from grasp.maps import Q_TARGETS
 from training.data.augment import AugmentConfig
 
 
@@ -45,6 +46,7 @@ class TrainConfig:
     patience: int = 20
     loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
     off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
+    q_target: str = "middle_third"  # Q's training target over a grasp's middle third: middle_third (1) | gaussian
     augment: bool = True
     max_rotation_deg: float = 30.0  # augmentation: the view's random rotation, +- this (the paper's 30)
     depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
@@ -144,6 +146,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"fold must be in [0, {cfg.folds}), got {cfg.fold}")
     if not 0 < cfg.val_fraction < 1:
         raise ValueError(f"val_fraction must be in (0, 1), got {cfg.val_fraction}")
+    if cfg.q_target not in Q_TARGETS:
+        raise ValueError(f"q_target must be one of {Q_TARGETS}, got {cfg.q_target!r}")
     if not 0 <= cfg.off_grasp_weight <= 1:
         raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
     cfg.augment_config()  # its own checks, one place for the augmentations' ranges

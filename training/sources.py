@@ -57,8 +57,10 @@ class GraspConcat(ConcatDataset):
             part.set_epoch(epoch)
 
 
-def _torch_view(source, kind: str, indices: Sequence[int], size: int, augment: bool | AugmentConfig, seed: int):
-    return GraspTorchDataset(source, list(indices), crop=CROP[kind], size=size, augment=augment, seed=seed)
+def _torch_view(source, kind: str, indices: Sequence[int], size: int, augment: bool | AugmentConfig, seed: int,
+                q_target: str = "middle_third"):
+    return GraspTorchDataset(source, list(indices), crop=CROP[kind], size=size, augment=augment, seed=seed,
+                             q_target=q_target)
 
 
 def build_split_datasets(cfg: TrainConfig) -> tuple[GraspConcat, GraspConcat, list[str]]:
@@ -77,9 +79,9 @@ def build_split_datasets(cfg: TrainConfig) -> tuple[GraspConcat, GraspConcat, li
             split = make_split(source, cfg.split, cfg.fold, cfg.folds, cfg.seed, cfg.val_fraction)
             train, val = split.train, split.val
             info.append(f"{src.kind}:{src.root}: {split.describe()}")
-        train_parts.append(_torch_view(source, src.kind, train, cfg.input_size, augment, cfg.seed + k))
+        train_parts.append(_torch_view(source, src.kind, train, cfg.input_size, augment, cfg.seed + k, cfg.q_target))
         if len(val):
-            val_parts.append(_torch_view(source, src.kind, val, cfg.input_size, False, cfg.seed + k))
+            val_parts.append(_torch_view(source, src.kind, val, cfg.input_size, False, cfg.seed + k, cfg.q_target))
     if not sum(len(p) for p in train_parts):
         raise ValueError("the training split is empty: add data or lower val_fraction")
     return GraspConcat(train_parts), (GraspConcat(val_parts) if val_parts else None), info

@@ -86,7 +86,8 @@ class GraspTorchDataset(Dataset):
     """See the module docstring."""
 
     def __init__(self, dataset: GraspDataset, indices: Sequence[int] | None = None, crop: str = "grasps",
-                 size: int = CROP_SIZE, augment: bool | AugmentConfig = False, seed: int = 0):
+                 size: int = CROP_SIZE, augment: bool | AugmentConfig = False, seed: int = 0,
+                 q_target: str = "middle_third"):
         if crop not in CROP_MODES:
             raise ValueError(f"crop must be one of {CROP_MODES}, got {crop!r}")
         if int(size) < 1:
@@ -101,6 +102,7 @@ class GraspTorchDataset(Dataset):
             augment = AugmentConfig()
         self.augment: AugmentConfig | None = augment or None
         self.seed = int(seed)
+        self.q_target = q_target
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -163,5 +165,5 @@ class GraspTorchDataset(Dataset):
             x = torch.from_numpy(make_input(v.rgb, v.depth))
         except ValueError as error:
             raise ValueError(f"{v.name}: {error}") from None
-        target = torch.from_numpy(draw_targets(v.grasps, (self.size, self.size)).to_array())
+        target = torch.from_numpy(draw_targets(v.grasps, (self.size, self.size), self.q_target).to_array())
         return x, target, int(i)
