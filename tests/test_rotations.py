@@ -176,3 +176,20 @@ def test_auto_turns_inputs_the_size_of_the_training_views_only():
     assert auto.grasps == runner.predict(rgb, depth, window, 224, top_k=3, rotations=4).grasps
     plain = runner.predict(rgb, depth, frame, 640, top_k=3, rotations="auto")
     assert plain.grasps == runner.predict(rgb, depth, frame, 640, top_k=3, rotations=1).grasps
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_training_turn_consistency_is_zero_for_the_maps_of_turned_grasps_and_not_for_an_unturned_angle(k):
+    torch = pytest.importorskip("torch")
+    from training.train import turn_consistency_loss
+
+    shape = (64, 64)  # training views are square: the turned batch stacks with the view's
+    def as_pred(maps):
+        return tuple(torch.from_numpy(np.ascontiguousarray(a))[None, None] for a in maps.to_array())
+
+    original, turned_maps = draw_targets(GRASPS, shape), targets_turned(GRASPS, shape, k)
+    # Only ties on a rectangle's boundary differ (as above): a few pixels' worth of squared error.
+    assert float(turn_consistency_loss(as_pred(original), as_pred(turned_maps), k)) < 0.01
+    same_angle = GraspMaps(*(np.rot90(a, k) for a in original.to_array()))  # pixels turned, angle not
+    wrong = float(turn_consistency_loss(as_pred(original), as_pred(same_angle), k))
+    assert (wrong > 0.01) == (k % 2 == 1)  # a half turn leaves the doubled angle as it is

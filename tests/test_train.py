@@ -257,3 +257,25 @@ def test_q_target_reaches_the_training_targets(scenes):
     assert 0 < bump[bump > 0].min() < 0.9 and bump.max() == pytest.approx(1.0, abs=0.05)
     with pytest.raises(ValueError, match="q_target must be one of"):
         validate(config_from_dict({**base, "q_target": "cone"}))
+
+
+def test_turn_consistency_makes_the_network_agree_with_itself_turned(scenes, tmp_path):
+    from training.sources import build_split_datasets
+    from training.train import turn_consistency_loss
+
+    config = config_from_dict({"data": [{"kind": "cornell", "root": str(scenes)}], "folds": 5, "val_fraction": 0.25,
+                               "augment": False})
+    validate(config)
+    train_views = build_split_datasets(config)[0]
+    disagreement = {}
+    for weight in (0, 100):
+        out = tmp_path / f"run{weight}"
+        assert train_main(_overrides(scenes, out, "epochs=3", "batch_size=1", "lr=3e-3", f"turn_consistency={weight}")) == 0
+        model = load_checkpoint(out / "last.pt")[0].eval()
+        x = torch.stack([view for view, _, _ in (train_views[i] for i in range(len(train_views)))])
+        with torch.no_grad():
+            disagreement[weight] = sum(float(turn_consistency_loss(model(x), model(torch.rot90(x, k, dims=(2, 3))), k))
+                                       for k in (1, 2, 3))
+    assert disagreement[100] < 0.5 * disagreement[0], disagreement
+    with pytest.raises(ValueError, match="turn_consistency must be a number >= 0"):
+        validate(config_from_dict({"turn_consistency": -1, "data": [{"kind": "cornell", "root": "x"}]}))

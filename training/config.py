@@ -47,6 +47,7 @@ class TrainConfig:
     loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
     off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
     q_target: str = "middle_third"  # Q's training target over a grasp's middle third: middle_third (1) | gaussian
+    turn_consistency: float = 0.0  # weight of a loss asking the maps of the view turned by a quarter turn, turned back, to match
     augment: bool = True
     max_rotation_deg: float = 30.0  # augmentation: the view's random rotation, +- this (the paper's 30)
     depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
@@ -148,6 +149,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"val_fraction must be in (0, 1), got {cfg.val_fraction}")
     if cfg.q_target not in Q_TARGETS:
         raise ValueError(f"q_target must be one of {Q_TARGETS}, got {cfg.q_target!r}")
+    if not cfg.turn_consistency >= 0:
+        raise ValueError(f"turn_consistency must be a number >= 0, got {cfg.turn_consistency!r}")
     if not 0 <= cfg.off_grasp_weight <= 1:
         raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
     cfg.augment_config()  # its own checks, one place for the augmentations' ranges

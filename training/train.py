@@ -94,6 +94,22 @@ def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str,
     return total
 
 
+def turn_consistency_loss(pred: tuple[torch.Tensor, ...], turned_pred: tuple[torch.Tensor, ...], k: int) -> torch.Tensor:
+    """How far the maps of the input turned by ``k`` quarter turns, turned back, are from the maps of
+    the input itself: the mean squared difference, summed over the four maps (q, cos2, sin2, width).
+
+    Turned back as ``grasp.rotations.unturned`` does: the pixels by ``-k`` quarter turns, the doubled
+    angle's cos and sin negated for odd ``k``. It asks for what averaging the turns at test time
+    gives (peaks that every orientation agrees on) from one pass, on every pixel, grasps or not.
+    """
+    sign = -1.0 if k % 2 else 1.0
+    total = pred[0].new_zeros(())
+    for i, (p, t) in enumerate(zip(pred, turned_pred)):
+        back = torch.rot90(t, -k, dims=(2, 3)) * (sign if i in (1, 2) else 1.0)
+        total = total + F.mse_loss(p.float(), back.float())
+    return total
+
+
 def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
     """The config stored next to the weights: enough to rebuild the model and to say how it was made."""
     return {
@@ -242,7 +258,14 @@ def _train_one_epoch(net: torch.nn.Module, loader: DataLoader, optimiser, precis
             break
         x, y = x.to(rt.device, non_blocking=True), y.to(rt.device, non_blocking=True)
         with torch.autocast(rt.device.type, dtype=precision.dtype, enabled=precision.enabled):
-            loss = grasp_loss(net(x), y, cfg.loss, cfg.off_grasp_weight)
+            if cfg.turn_consistency > 0:
+                k = 1 + step % 3  # every quarter turn in turn, no random draw
+                both = net(torch.cat([x, torch.rot90(x, k, dims=(2, 3))]))
+                pred = tuple(p[: len(x)] for p in both)
+                loss = grasp_loss(pred, y, cfg.loss, cfg.off_grasp_weight)
+                loss = loss + cfg.turn_consistency * turn_consistency_loss(pred, tuple(p[len(x):] for p in both), k)
+            else:
+                loss = grasp_loss(net(x), y, cfg.loss, cfg.off_grasp_weight)
         optimiser.zero_grad(set_to_none=True)
         precision.scaler.scale(loss).backward()
         precision.scaler.unscale_(optimiser)
