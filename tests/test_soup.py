@@ -19,7 +19,7 @@ def _member(tmp_path, name, init, arch="cffgn", **training):
     with torch.no_grad():
         model(torch.randn(2, 4, 64, 64))  # BatchNorm statistics of its own
     config = {"arch": arch, "model": {}, "width_scale": WIDTH_SCALE, "input_size": 224,
-              "normalisation": "n", "training": {**SPLIT, "lr": 3e-4, **training}, "data": ["cornell:data/synthetic"]}
+              "normalisation": "n", "training": {**SPLIT, "lr": 3e-4, "init_weights": "runs/synthetic/best.pt", **training}, "data": ["cornell:data/synthetic"]}
     pt, _ = save_checkpoint(tmp_path / name, model.eval(), config)
     return pt
 
@@ -36,6 +36,7 @@ def test_the_soup_is_the_mean_of_the_weights_and_statistics(tmp_path):
     assert [m["weights_sha256"] for m in config["soup"]["members"]] == \
         [json.loads(p.with_suffix(".json").read_text())["weights_sha256"] for p in paths]
     assert config["training"]["split"] == "image" and config["training"]["fold"] == 0  # one split: kept
+    assert "warning" not in config["soup"]  # one starting point
     out = mixed(torch.randn(1, 4, 64, 64))
     assert len(out) == 4 and all(torch.isfinite(o).all() for o in out)
 
@@ -59,3 +60,11 @@ def test_refusals(tmp_path, capsys):
     assert main([str(one), str(tmp_path / "missing.pt"), "--out", str(tmp_path / "s")]) == 2
     assert "not found" in capsys.readouterr().err
     assert not (tmp_path / "s.pt").exists()
+
+
+def test_members_from_other_starting_weights_are_averaged_with_a_warning(tmp_path, capsys):
+    paths = [_member(tmp_path, "a", 0), _member(tmp_path, "b", 1, init_weights="")]  # b: from scratch
+    assert main([*map(str, paths), "--out", str(tmp_path / "soup")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the members do not all name the same starting weights" in err and "from scratch" in err
+    assert "warning" in json.loads((tmp_path / "soup.json").read_text())["soup"]

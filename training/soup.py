@@ -9,8 +9,10 @@ width scale); the soup's config lists them with their weights' sha256. It keeps 
 training split only where they all had the same one, so an evaluation with ``--split`` never
 scores a soup on images one of its members trained on.
 
-Averaging checkpoints that did not start from the same weights gives a broken network: this tool
-cannot tell, so say where the members came from (measured in docs/experiments.md).
+Averaging checkpoints that did not start from the same weights gives a broken network. The tool
+warns where the members' configs name different starting weights (``init_weights``) or none (a run
+from scratch), and averages them all the same: the caller may know better (measured in
+docs/experiments.md).
 """
 from __future__ import annotations
 
@@ -48,6 +50,10 @@ def soup(paths: list[str | Path]) -> tuple[torch.nn.Module, dict]:
     config["soup"] = {"method": "uniform mean of the weights",
                       "members": [{"path": str(p), "weights_sha256": c.get("weights_sha256")} for p, (_, c) in zip(paths, members)]}
     trainings = [c.get("training", {}) for _, c in members]
+    starts = {t.get("init_weights") or "" for t in trainings}
+    if len(starts) > 1 or "" in starts:
+        config["soup"]["warning"] = ("the members do not all name the same starting weights (init_weights: "
+                                     f"{sorted(s or 'none, from scratch' for s in starts)}): their mean may not be a working network")
     if all(all(t.get(k) == trainings[0].get(k) for k in SPLIT_KEYS) for t in trainings):
         config["training"] = {k: trainings[0].get(k) for k in SPLIT_KEYS}
         config["data"] = first_config.get("data")
@@ -65,6 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    if "warning" in config["soup"]:
+        print(f"warning: {config['soup']['warning']}", file=sys.stderr)
     print(f"wrote {pt} (the mean of {len(args.checkpoints)} checkpoints)")
     return 0
 
