@@ -57,6 +57,15 @@ def test_refusals(tmp_path, capsys):
     assert main([str(one), str(other_arch), "--out", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err
     assert "differs from" in err and "'arch'" in err
+    two = _member(tmp_path, "b", 1)
+    before = two.read_bytes()
+    assert main([str(one), str(two), "--out", str(tmp_path / "b")]) == 2
+    assert "is one of the members" in capsys.readouterr().err and two.read_bytes() == before
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    inside = _member(folder, "cffgn", 2)  # --out FOLDER writes FOLDER/cffgn.pt
+    assert main([str(one), str(inside), "--out", str(folder)]) == 2
+    assert "is one of the members" in capsys.readouterr().err
     assert main([str(one), str(tmp_path / "missing.pt"), "--out", str(tmp_path / "s")]) == 2
     assert "not found" in capsys.readouterr().err
     assert not (tmp_path / "s.pt").exists()

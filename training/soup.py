@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from training.checkpoint import load_checkpoint, save_checkpoint
+from training.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
 
 # What must be equal for the members' weights to mean the same thing.
 SHARED_KEYS = ("arch", "model", "width_scale", "input_size", "normalisation", "channels")
@@ -67,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         model, config = soup(args.checkpoints)
+        # Where save_checkpoint will write (a folder means FOLDER/<arch>): never over a member.
+        target = Path(args.out) / config["arch"] if Path(args.out).is_dir() else Path(args.out)
+        if checkpoint_paths(target)[0].resolve() in {checkpoint_paths(p)[0].resolve() for p in args.checkpoints}:
+            raise ValueError(f"--out {args.out} is one of the members: the soup would overwrite it")
         pt, _ = save_checkpoint(args.out, model, config)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
