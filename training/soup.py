@@ -9,10 +9,11 @@ width scale); the soup's config lists them with their weights' sha256. It keeps 
 training split only where they all had the same one, so an evaluation with ``--split`` never
 scores a soup on images one of its members trained on.
 
-Averaging checkpoints that did not start from the same weights gives a broken network. The tool
-warns where the members' configs name different starting weights (``init_weights``) or none (a run
-from scratch), and averages them all the same: the caller may know better (measured in
-docs/experiments.md).
+Networks trained apart from different initialisations need not share a basin, and their mean can
+be a broken network. The tool warns where the members' configs name different starting weights
+(``init_weights``) or none (a run from scratch), and averages them all the same: the caller may know
+better (two stage-1 runs from scratch with the same seed, hence the same initialisation, average to
+a working network: docs/experiments.md).
 """
 from __future__ import annotations
 
