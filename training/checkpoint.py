@@ -45,6 +45,13 @@ def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".pt"), stem.with_name(stem.name + ".json")
 
 
+def checkpoint_stem(stem: str | Path, arch: str) -> Path:
+    """Where ``save_checkpoint(stem, ...)`` writes a model of ``arch``: a stem that is an existing
+    directory means ``<dir>/<arch>``."""
+    stem = Path(stem)
+    return stem / arch if stem.is_dir() else stem
+
+
 def _check_config(config: dict) -> None:
     if not isinstance(config, dict):
         raise ValueError(f"checkpoint config must be a dict, got {type(config).__name__}")
@@ -98,10 +105,7 @@ def save_checkpoint(stem: str | Path, model: nn.Module, config: dict) -> tuple[P
         json.dumps(config)
     except TypeError as err:
         raise ValueError(f"checkpoint config must be JSON-serialisable: {err}") from None
-    stem = Path(stem)
-    if stem.is_dir():
-        stem = stem / config["arch"]
-    pt_path, json_path = checkpoint_paths(stem)
+    pt_path, json_path = checkpoint_paths(checkpoint_stem(stem, config["arch"]))
     pt_path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     torch.save(state, pt_path)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from training.checkpoint import checkpoint_paths, load_checkpoint, save_checkpoint
+from training.checkpoint import checkpoint_paths, checkpoint_stem, load_checkpoint, save_checkpoint
 
 # What must be equal for the members' weights to mean the same thing.
 SHARED_KEYS = ("arch", "model", "width_scale", "input_size", "normalisation", "channels")
@@ -31,11 +31,16 @@ SHARED_KEYS = ("arch", "model", "width_scale", "input_size", "normalisation", "c
 SPLIT_KEYS = ("split", "folds", "fold", "seed", "val_fraction", "data")
 
 
+def _weights_files(paths) -> set[Path]:
+    """The .pt files the checkpoints at ``paths`` (stems, .pt or .json) stand for, resolved."""
+    return {checkpoint_paths(p)[0].resolve() for p in paths}
+
+
 def soup(paths: list[str | Path]) -> tuple[torch.nn.Module, dict]:
     """The uniform soup of the checkpoints at ``paths``: (model in eval mode, its config)."""
     if len(paths) < 2:
         raise ValueError(f"a soup needs at least two checkpoints, got {len(paths)}")
-    if len({str(Path(p).resolve().with_suffix("")) for p in paths}) != len(paths):
+    if len(_weights_files(paths)) != len(paths):
         raise ValueError("a checkpoint is listed twice (it would weigh double)")
     members = [load_checkpoint(p) for p in paths]
     first_model, first_config = members[0]
@@ -68,9 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         model, config = soup(args.checkpoints)
-        # Where save_checkpoint will write (a folder means FOLDER/<arch>): never over a member.
-        target = Path(args.out) / config["arch"] if Path(args.out).is_dir() else Path(args.out)
-        if checkpoint_paths(target)[0].resolve() in {checkpoint_paths(p)[0].resolve() for p in args.checkpoints}:
+        target = checkpoint_paths(checkpoint_stem(args.out, config["arch"]))[0].resolve()
+        if target in _weights_files(args.checkpoints):  # --out FOLDER writes FOLDER/<arch>.pt
             raise ValueError(f"--out {args.out} is one of the members: the soup would overwrite it")
         pt, _ = save_checkpoint(args.out, model, config)
     except (ValueError, FileNotFoundError) as error:
