@@ -164,7 +164,6 @@ class GraspParameters(BaseModel):
         return value
 
 
-
 class GraspOptions(GraspParameters):
     """The parameters of POST /grasp, complete: the query string (multipart uploads) or the query
     string and the JSON body's fields merged, the body's winning."""

@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from grasp.constants import CHANNELS, WIDTH_SCALE
 from grasp.inputs import NORMALISATION
+from grasp.maps import MAP_NAMES
 from training.checkpoint import load_checkpoint, save_checkpoint
 from training.config import TrainConfig, load_config
 from training.sources import build_split_datasets
@@ -104,8 +105,8 @@ def turn_consistency_loss(pred: tuple[torch.Tensor, ...], turned_pred: tuple[tor
     """
     sign = -1.0 if k % 2 else 1.0
     total = pred[0].new_zeros(())
-    for i, (p, t) in enumerate(zip(pred, turned_pred)):
-        back = torch.rot90(t, -k, dims=(2, 3)) * (sign if i in (1, 2) else 1.0)
+    for name, p, t in zip(MAP_NAMES, pred, turned_pred):
+        back = torch.rot90(t, -k, dims=(2, 3)) * (sign if name in ("cos2", "sin2") else 1.0)
         total = total + F.mse_loss(p.float(), back.float())
     return total
 
