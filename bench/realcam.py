@@ -18,10 +18,12 @@ both fingers can go down beside the object (``grasp.checks``). With the checks o
 the same depth tests as this judge, so only the mask part is an independent measurement: it is
 reported on its own for the frames that have masks.
 
-Cornell (``--cornell``, default ``$CFFGN_SAMPLE_DATA/cornell-dev/01``, pcdXXXXcpos.txt images): the Cornell protocol's ROI, the 224 x 224 window
-centred on the mean of the labelled centres kept inside the image, at size 224; no intrinsics, so
-the checks are the pixel-space ones. A prediction succeeds when ``grasp.metric.grasp_success``
-matches it to a labelled rectangle.
+Cornell (``--cornell``, default ``$CFFGN_SAMPLE_DATA/cornell-dev/01``, pcdXXXXcpos.txt images), two
+windows (``CORNELL_WINDOWS``): the Cornell protocol's ROI (the 224 x 224 window centred on the mean
+of the labelled centres kept inside the image, at size 224, as training evaluates), and the image
+posted as it is (POST /grasp's default ROI, the centred square, which knows nothing of the labels);
+no intrinsics, so the checks are the pixel-space ones. A prediction succeeds when
+``grasp.metric.grasp_success`` matches it to a labelled rectangle.
 
 Prints Markdown tables (fractions with 95 % Wilson intervals) and writes a contact sheet PNG of the
 frames with the top grasp drawn, checks off beside checks on.
@@ -56,6 +58,8 @@ from training.intervals import wilson_interval  # numpy only, no torch
 SAMPLE_ENV = "CFFGN_SAMPLE_DATA"
 REALCAM_UNDER_SAMPLES = "realcam"
 CORNELL_UNDER_SAMPLES = "cornell-dev/01"
+# Cornell windows: the protocol's, centred on the labels, and the service's default (the image as posted)
+CORNELL_WINDOWS = ("labelled window", "posted as it is")
 # view name -> (roi, size) of POST /grasp; roi None = the whole frame
 VIEWS = {"whole frame": (None, "native"), "whole frame, size=auto": (None, "auto"), "roi=auto": ("auto", "native"),
          "roi=auto, size=auto": ("auto", "auto")}
@@ -165,19 +169,20 @@ def cornell_roi(grasps, shape) -> str:
 
 
 def run_cornell(runner: GraspRunner, root: Path, gripper: Gripper,
-                rotations: int | str = 1) -> dict[bool, list[bool]]:
-    """``{checks: [top-1 success per image]}``."""
+                rotations: int | str = 1) -> dict[tuple[str, bool], list[bool]]:
+    """``{(window, checks): [top-1 success per image]}`` for each of ``CORNELL_WINDOWS``."""
     from training.data.cornell import CornellDataset  # reads files only, no torch
 
     dataset = CornellDataset(root)
-    results: dict[bool, list[bool]] = {False: [], True: []}
+    results: dict[tuple[str, bool], list[bool]] = {(w, c): [] for w in CORNELL_WINDOWS for c in (False, True)}
     for i in range(len(dataset)):
         sample = dataset[i]
-        roi = cornell_roi(sample.grasps, sample.depth.shape)
-        for checks in (False, True):
-            options = GraspOptions(roi=roi, size=CROP_SIZE, top_k=1, maps="none", checks=checks, rotations=rotations)
+        windows = {CORNELL_WINDOWS[0]: {"roi": cornell_roi(sample.grasps, sample.depth.shape), "size": CROP_SIZE},
+                   CORNELL_WINDOWS[1]: {}}  # POST /grasp's own defaults
+        for (window, checks), hits in results.items():
+            options = GraspOptions(**windows[window], top_k=1, maps="none", checks=checks, rotations=rotations)
             grasp, _ = top_grasp(runner, sample.rgb, sample.depth, options, gripper)
-            results[checks].append(grasp_success(grasp, sample.grasps))
+            hits.append(grasp_success(grasp, sample.grasps))
     return results
 
 
@@ -202,10 +207,10 @@ def realcam_table(results: dict, passing: dict) -> str:
     return "\n".join(lines)
 
 
-def cornell_table(results: dict[bool, list[bool]]) -> str:
-    lines = ["| checks | top-1 matches | share | 95 % Wilson |", "| --- | --- | --- | --- |"]
-    for checks, hits in results.items():
-        lines.append(f"| {'on' if checks else 'off'} | {fraction(sum(hits), len(hits))} |")
+def cornell_table(results: dict[tuple[str, bool], list[bool]]) -> str:
+    lines = ["| window | checks | top-1 matches | share | 95 % Wilson |", "| --- | --- | --- | --- | --- |"]
+    for (window, checks), hits in results.items():
+        lines.append(f"| {window} | {'on' if checks else 'off'} | {fraction(sum(hits), len(hits))} |")
     return "\n".join(lines)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.realcam import SAMPLE_ENV, VIEWS, main, read_frames, run_cornell, run_realcam, wilson_interval
+from bench.realcam import CORNELL_WINDOWS, SAMPLE_ENV, VIEWS, main, read_frames, run_cornell, run_realcam, wilson_interval
 from grasp.checks import Gripper
 from service.runner import GraspRunner
 from service.settings import DEFAULT_MODEL
@@ -65,5 +65,9 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
 
 def test_checks_keep_the_cornell_top1_accuracy(sample_data, runner):
     results = run_cornell(runner, sample_data / "cornell-dev" / "01", Gripper())
-    assert len(results[True]) == len(results[False]) == 49
-    assert sum(results[True]) >= 27 and sum(results[True]) >= sum(results[False]) - 2, results
+    assert set(results) == {(window, checks) for window in CORNELL_WINDOWS for checks in (False, True)}
+    assert all(len(hits) == 49 for hits in results.values())
+    labelled, posted = CORNELL_WINDOWS
+    assert sum(results[labelled, True]) >= 27 and sum(results[labelled, True]) >= sum(results[labelled, False]) - 2
+    # The default centred square knows nothing of where the labels are: it scores less than their window.
+    assert 20 <= sum(results[posted, True]) <= sum(results[labelled, True]), results

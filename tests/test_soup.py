@@ -1,5 +1,6 @@
 """training.soup: the mean of checkpoints' weights, one network, clear refusals."""
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -8,6 +9,8 @@ from grasp.constants import WIDTH_SCALE
 from training.checkpoint import load_checkpoint, save_checkpoint
 from training.model import build_model
 from training.soup import main, soup
+from training.synthetic import generate_dataset
+from tests.support.paths import REPO_ROOT
 
 SPLIT = {"split": "image", "folds": 10, "fold": 0, "seed": 0, "val_fraction": 0.05,
          "data": [{"kind": "cornell", "root": "data/synthetic", "options": {}}]}
@@ -77,3 +80,65 @@ def test_members_from_other_starting_weights_are_averaged_with_a_warning(tmp_pat
     err = capsys.readouterr().err
     assert "warning: the members do not all name the same starting weights" in err and "from scratch" in err
     assert "warning" in json.loads((tmp_path / "soup.json").read_text())["soup"]
+
+
+def _recipe(tmp_path, members: str, epoch: int = 2) -> Path:
+    scenes = tmp_path / "scenes"
+    if not scenes.is_dir():
+        generate_dataset(scenes, 10, 5, "cornell", 1, 2, 1, None)
+    init = _member(tmp_path, "init", 0)
+    (tmp_path / "metrics.jsonl").write_text('{"epoch": 1, "train_loss": 0.5}\n')  # the starting run's log
+    every = [f"data.0.root={scenes}", f"init_weights={init}", "epochs=2", "batch_size=4", "workers=0", "folds=5",
+             "val_fraction=0.25"]
+    recipe = tmp_path / "recipe.toml"
+    recipe.write_text(f'base = "{REPO_ROOT / "training/configs/synthetic-tilt.toml"}"\nruns = "{tmp_path / "runs"}"\n'
+                      f"epoch = {epoch}\nset = {json.dumps(every)}\n{members}")
+    return recipe
+
+
+def test_a_recipe_trains_its_missing_members_then_averages_them(tmp_path, capsys):
+    recipe = _recipe(tmp_path, '[[member]]\nname = "plain"\n\n'
+                               '[[member]]\nname = "grey"\nset = ["colour_dropout=0.3"]\nepoch = 1\n')
+    assert main(["--recipe", str(recipe), "--out", str(tmp_path / "soup")]) == 0
+    members = [tmp_path / "runs/plain/epoch2.pt", tmp_path / "runs/grey/epoch1.pt"]
+    states = [load_checkpoint(p)[0].state_dict() for p in members]
+    mixed, config = load_checkpoint(tmp_path / "soup.pt")
+    for name, value in mixed.state_dict().items():
+        if value.is_floating_point():
+            assert torch.allclose(value, (states[0][name] + states[1][name]) / 2, atol=1e-7), name
+    assert [(m["name"], m["set"], m["path"]) for m in config["soup"]["members"]] == \
+        [("plain", [], str(members[0])), ("grey", ["colour_dropout=0.3"], str(members[1]))]
+    assert load_checkpoint(members[1])[1]["training"]["colour_dropout"] == 0.3  # the member's own override
+    log = [json.loads(line) for line in (tmp_path / "soup-metrics.jsonl").read_text().splitlines()]
+    assert [(r["stage"], r.get("member"), r["epoch"]) for r in log] == \
+        [(1, None, 1), (2, "plain", 1), (2, "plain", 2), (2, "grey", 1)]  # grey's epoch 2 is not in the soup
+    # Run again: every member is there, nothing is trained, the same soup comes out.
+    before = [p.stat().st_mtime_ns for p in members]
+    capsys.readouterr()
+    assert main(["--recipe", str(recipe), "--out", str(tmp_path / "again")]) == 0
+    assert capsys.readouterr().out.count(" is there") == 2 and [p.stat().st_mtime_ns for p in members] == before
+    again = load_checkpoint(tmp_path / "again.pt")[0].state_dict()
+    assert all(torch.equal(again[name], value) for name, value in mixed.state_dict().items())
+
+
+@pytest.mark.parametrize("members, epoch, message", [
+    ('[[member]]\nname = "only"\n', 2, "at least two [[member]] tables"),
+    ('[[member]]\nname = "a"\n\n[[member]]\nname = "a"\n', 2, "distinct names"),
+    ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nepochs = 3\n', 2, "member b: unknown keys ['epochs']"),
+    ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\n', 0, "member a: epoch must be a whole number >= 1"),
+    ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nset = ["colour_dropout=2"]\n', 1, "member b did not write"),
+])
+def test_bad_recipes_are_clear_errors(tmp_path, capsys, members, epoch, message):
+    recipe = _recipe(tmp_path, members, epoch)
+    assert main(["--recipe", str(recipe), "--out", str(tmp_path / "soup")]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "soup.pt").exists()
+
+
+def test_checkpoints_or_a_recipe_not_both(tmp_path, capsys):
+    one, two = _member(tmp_path, "a", 0), _member(tmp_path, "b", 1)
+    for argv in ([str(one), str(two), "--recipe", "r.toml"], []):
+        with pytest.raises(SystemExit) as stopped:
+            main([*argv, "--out", str(tmp_path / "s")])
+        assert stopped.value.code == 2 and "either CHECKPOINTs or --recipe" in capsys.readouterr().err
+    assert main(["--recipe", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "s")]) == 2
+    assert "recipe" in capsys.readouterr().err

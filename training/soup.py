@@ -1,5 +1,7 @@
 """`python -m training.soup --out STEM CKPT CKPT [...]`: one network whose weights are the mean of
 several checkpoints fine-tuned from the same weights (a uniform model soup, Wortsman et al., 2022).
+`python -m training.soup --recipe FILE --out STEM` first trains the recipe's members that are not
+trained yet (training/configs/synthetic-soup.toml: how the shipped model is made).
 
 Fine-tunes of one starting point stay in one basin of the loss, so the mean of their weights is a
 network of its own: the same architecture, size and speed as each member, not an ensemble (one
@@ -18,12 +20,15 @@ a working network: docs/experiments.md).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import tomllib
 from pathlib import Path
 
 import torch
 
-from training.checkpoint import checkpoint_paths, checkpoint_stem, load_checkpoint, save_checkpoint
+from training.checkpoint import (checkpoint_paths, checkpoint_stem, load_checkpoint, read_checkpoint_config,
+                                 save_checkpoint)
 
 # What must be equal for the members' weights to mean the same thing.
 SHARED_KEYS = ("arch", "model", "width_scale", "input_size", "normalisation", "channels")
@@ -66,23 +71,108 @@ def soup(paths: list[str | Path]) -> tuple[torch.nn.Module, dict]:
     return first_model.eval(), config
 
 
+def read_recipe(path: str | Path) -> dict:
+    """A soup recipe (TOML): ``base`` (a training config), ``runs`` (member NAME trains into RUNS/NAME),
+    ``epoch`` (the checkpoint each member gives), ``set`` (overrides for every member) and one
+    ``[[member]]`` table per member with its ``name``, its own ``set`` and optionally its own ``epoch``."""
+    path = Path(path)
+    try:
+        recipe = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"recipe {path} not found") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"recipe {path}: {error}") from None
+    unknown = set(recipe) - {"base", "runs", "epoch", "set", "member"}
+    if unknown or not {"base", "runs", "epoch"} <= set(recipe):
+        raise ValueError(f"recipe {path} needs base, runs and epoch (and [[member]] tables); "
+                         f"unknown keys: {sorted(unknown) or 'none'}")
+    members = recipe.get("member", [])
+    names = [m.get("name") for m in members]
+    if len(members) < 2 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
+        raise ValueError(f"recipe {path} needs at least two [[member]] tables with distinct names")
+    for member in members:
+        if set(member) - {"name", "set", "epoch"}:
+            raise ValueError(f"recipe {path}, member {member['name']}: unknown keys {sorted(set(member) - {'name', 'set', 'epoch'})}")
+        epoch = member.get("epoch", recipe["epoch"])
+        if not isinstance(epoch, int) or epoch < 1:
+            raise ValueError(f"recipe {path}, member {member['name']}: epoch must be a whole number >= 1, got {epoch!r}")
+    return recipe
+
+
+def member_checkpoint(recipe: dict, member: dict) -> Path:
+    return Path(recipe["runs"]) / member["name"] / f"epoch{member.get('epoch', recipe['epoch'])}.pt"
+
+
+def train_members(recipe: dict, overrides: list[str] = ()) -> list[Path]:
+    """Trains each member whose checkpoint is missing (resuming a stopped run); returns the checkpoints."""
+    from training.train import main as train_main
+
+    paths = []
+    for k, member in enumerate(recipe["member"], 1):
+        path = member_checkpoint(recipe, member)
+        if path.is_file():
+            print(f"member {k}/{len(recipe['member'])} {member['name']}: {path} is there")
+        else:
+            print(f"member {k}/{len(recipe['member'])} {member['name']}: training into {path.parent}", flush=True)
+            sets = [f"out_dir={path.parent}", "keep_every_epoch=true", *recipe.get("set", []), *member.get("set", []),
+                    *overrides]
+            argv = ["--config", recipe["base"], *[a for s in sets for a in ("--set", s)]]
+            if train_main(argv + (["--resume"] if (path.parent / "state.pt").is_file() else [])) != 0 \
+                    or not path.is_file():
+                raise ValueError(f"member {member['name']} did not write {path}")
+        paths.append(path)
+    return paths
+
+
+def training_log(recipe: dict, paths: list[Path]) -> list[dict]:
+    """One line per epoch: the starting weights' run (stage 1) where its log is beside them, then
+    each member's epochs up to the one it gives (stage 2)."""
+    def epochs(log: Path, last: int | None = None) -> list[dict]:
+        rows = {}
+        for line in log.read_text().splitlines() if log.is_file() else []:
+            row = json.loads(line)
+            rows[row["epoch"]] = row  # a resumed run logs an epoch again: keep the last
+        return [rows[e] for e in sorted(rows) if last is None or e <= last]
+
+    init = read_checkpoint_config(paths[0]).get("training", {}).get("init_weights")
+    lines = [{"stage": 1, **row} for row in epochs(Path(init).parent / "metrics.jsonl")] if init else []
+    for member, path in zip(recipe["member"], paths):
+        lines += [{"stage": 2, "member": member["name"], **row}
+                  for row in epochs(path.parent / "metrics.jsonl", member.get("epoch", recipe["epoch"]))]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m training.soup", description=__doc__.split("\n\n")[0])
-    parser.add_argument("checkpoints", nargs="+", help="checkpoints (.pt, .json or stem) fine-tuned from the same weights")
+    parser.add_argument("checkpoints", nargs="*", help="checkpoints (.pt, .json or stem) fine-tuned from the same weights")
+    parser.add_argument("--recipe", help="TOML recipe: train its missing members, then average them (instead of CHECKPOINTs)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="with --recipe: an override for every member's training, e.g. --set workers=2")
     parser.add_argument("--out", required=True, help="stem of the soup's checkpoint (writes STEM.pt and STEM.json)")
     args = parser.parse_args(argv)
+    if bool(args.recipe) == bool(args.checkpoints):
+        parser.error("give either CHECKPOINTs or --recipe FILE")
     try:
-        model, config = soup(args.checkpoints)
+        recipe = read_recipe(args.recipe) if args.recipe else None
+        checkpoints = train_members(recipe, args.set) if recipe else args.checkpoints
+        model, config = soup(checkpoints)
+        if recipe:
+            config["soup"]["recipe"] = args.recipe
+            for entry, member in zip(config["soup"]["members"], recipe["member"]):
+                entry.update(name=member["name"], set=member.get("set", []))
         target = checkpoint_paths(checkpoint_stem(args.out, config["arch"]))[0].resolve()
-        if target in _weights_files(args.checkpoints):  # --out FOLDER writes FOLDER/<arch>.pt
+        if target in _weights_files(checkpoints):  # --out FOLDER writes FOLDER/<arch>.pt
             raise ValueError(f"--out {args.out} is one of the members: the soup would overwrite it")
         pt, _ = save_checkpoint(args.out, model, config)
+        if recipe:
+            log = pt.with_name(f"{pt.stem}-metrics.jsonl")
+            log.write_text("".join(json.dumps(row) + "\n" for row in training_log(recipe, checkpoints)))
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     if "warning" in config["soup"]:
         print(f"warning: {config['soup']['warning']}", file=sys.stderr)
-    print(f"wrote {pt} (the mean of {len(args.checkpoints)} checkpoints)")
+    print(f"wrote {pt} (the mean of {len(checkpoints)} checkpoints)")
     return 0
 
 
