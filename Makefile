@@ -88,12 +88,14 @@ synthetic: $(DEV_STAMP)
 	$(BIN)/python -m training.synthetic --out data/synthetic --n $(SCENES) --seed $(SEED) \
 		--contact-sheet data/synthetic-sheet.png
 
-# Two stages: from scratch (runs/synthetic), then fine-tuned with the depth tilt and colour cast
-# (runs/synthetic-tilt/epoch<N>); the real development set chooses the epoch (models/README.md).
-# SET overrides stage 1 only (stage 2 reads runs/synthetic/best.pt and data/synthetic as written).
+# Two stages: from scratch (runs/synthetic), then 13 fine-tunes of it with the depth tilt, the colour
+# cast and one variation each (runs/soup/NAME; training/configs/synthetic-soup.toml), averaged into
+# models/cffgn-synthetic.{pt,json} and -metrics.jsonl, then exported (models/README.md). Members already
+# trained are kept. SET overrides stage 1 only (stage 2 reads runs/synthetic/best.pt and data/synthetic).
 train-shipped: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config training/configs/synthetic.toml $(foreach s,$(SET),--set $(s))
-	$(BIN)/python -m training.train --config training/configs/synthetic-tilt.toml
+	$(BIN)/python -m training.soup --recipe training/configs/synthetic-soup.toml --out models/cffgn-synthetic
+	$(MAKE) export
 
 # The shipped model fine-tuned on your own labelled images (ROOT: a Cornell-format folder) for a few
 # CPU epochs: runs/finetune/best.pt, not the shipped model. SET="epochs=6 lr=1e-4" overrides the config.

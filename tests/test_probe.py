@@ -32,8 +32,18 @@ def test_probe_rows_match_the_evaluation(tmp_path, capsys):
     assert set(rows) == set(TENSOR_PROBES) | set(ZOOMS)
     assert all(r["n"] == 6 and 0 <= r["top1"] <= r["top5"] <= 1 for r in rows.values())
     assert rows["as-is"]["top1"] == pytest.approx(evaluated["accuracy"])
-    # Without colour the shipped model finds little (measured: 0.20 on real Cornell, 0.65 as is).
-    assert rows["no-colour"]["top1"] < rows["as-is"]["top1"] or rows["as-is"]["top1"] == 0
+    assert any(r["top1"] != rows["as-is"]["top1"] or r["top5"] != rows["as-is"]["top5"] for r in rows.values())
+
+
+def test_the_shipped_model_leans_on_colour_on_real_images(sample_data, capsys):
+    # The model card's diagnosis, measured on the 49 real development images: 77.6 % as is, 28.6 %
+    # without colour, 85.7 % without depth.
+    dev = sample_data / "cornell-dev" / "01"
+    if not dev.is_dir():
+        pytest.skip(f"{dev} is not there")
+    assert probe_main(["--weights", str(CHECKPOINT), "--dataset", "cornell", "--root", str(dev), "--json"]) == 0
+    rows = {r["probe"]: r["top1"] for r in json.loads(capsys.readouterr().out)}
+    assert rows["no-colour"] < rows["as-is"] - 0.3 and rows["no-depth"] > rows["no-colour"] + 0.3, rows
 
 
 def test_bad_weights_is_a_clear_error(tmp_path, capsys):

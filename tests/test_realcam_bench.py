@@ -1,9 +1,10 @@
 """bench.realcam on a few real frames and the Cornell dev images (only where $CFFGN_SAMPLE_DATA is set).
 
 The bounds are loose versions of what the shipped model measured (docs/depth-checks.md): with the
-checks on, 5 of these 6 frames have a sound top grasp over the whole frame, 2 with them off; with
-roi=auto 5 and 3, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and
-0). Cornell dev top-1 is 40 / 49 with the checks on and off.
+checks on, 5 of these 6 frames have a sound top grasp over the whole frame, 1 with them off; with
+roi=auto 6 and 3, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and
+0). Cornell dev top-1 in one pass: 39 / 49 with the checks on, 38 off, on the labels' window; 32
+posted as they are.
 """
 from __future__ import annotations
 
@@ -57,10 +58,12 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
     assert sound["roi=auto", True] >= sound["whole frame", True] and sound["roi=auto", False] >= 3, sound
     primesense = [v for _, v, _ in results["roi=auto", False] if v.by_mask]
     assert len(primesense) == 2 and all(v.on_object for v in primesense), primesense
-    # A sound top grasp with the checks on is one that passed them: a frame with no passing candidate has none.
+    # Where the judge's tests are the checks' own (frames without a mask), a sound top grasp with the
+    # checks on is one that passed them: a frame with no passing candidate has none. (On a masked
+    # frame the judge goes by the mask, so a grasp on the object that fails, say, in_image is sound.)
     for view in VIEWS:
         for (_, verdict, _), count in zip(results[view, True], passing[view]):
-            assert count > 0 or not verdict.sound
+            assert count > 0 or not verdict.sound or verdict.by_mask
 
 
 def test_checks_keep_the_cornell_top1_accuracy(sample_data, runner):

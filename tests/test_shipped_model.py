@@ -10,11 +10,15 @@ import torch
 from grasp.inputs import make_input
 from service.settings import DEFAULT_MODEL
 from training.checkpoint import file_sha256, load_checkpoint
+from training.config import load_config
 from training.evaluate import main as evaluate_main
+from training.soup import member_checkpoint, read_recipe
 from training.synthetic import generate_dataset
+from tests.support.paths import REPO_ROOT
 
 ONNX = DEFAULT_MODEL
 CHECKPOINT = DEFAULT_MODEL.with_suffix(".pt")
+RECIPE = REPO_ROOT / "training" / "configs" / "synthetic-soup.toml"
 
 
 @pytest.fixture(scope="module")
@@ -29,6 +33,20 @@ def test_checkpoint_is_cffgn_trained_on_synthetic_scenes_only(shipped):
     assert 101_900 <= sum(p.numel() for p in model.parameters()) <= 106_100
     assert config["data"] and all(d.startswith("cornell:data/synthetic") for d in config["data"])
     assert config["width_scale"] == 150.0
+
+
+def test_checkpoint_is_the_soup_of_the_shipped_recipe(shipped):
+    # models/README.md says make train-shipped remakes it: the recipe must name exactly its members,
+    # and every member's training config must be one training accepts.
+    _, config = shipped
+    recipe = read_recipe(RECIPE)
+    members = config["soup"]["members"]
+    assert [(m["name"], m["set"]) for m in members] == [(m["name"], m.get("set", [])) for m in recipe["member"]]
+    assert [m["path"] for m in members] == [str(member_checkpoint(recipe, m)) for m in recipe["member"]]
+    assert all(len(m["weights_sha256"]) == 64 for m in members) and "warning" not in config["soup"]
+    for member in recipe["member"]:
+        cfg = load_config(REPO_ROOT / recipe["base"], [*recipe["set"], *member.get("set", [])])
+        assert cfg.init_weights == "runs/synthetic/best.pt" and cfg.depth_tilt_m == 0.8 and cfg.colour_jitter == 0.3
 
 
 def test_onnx_is_the_checkpoint(shipped):
@@ -53,8 +71,8 @@ def test_onnx_matches_pytorch_on_a_scene(shipped, tmp_path):
 
 
 def test_it_grasps_synthetic_scenes_it_never_saw(tmp_path, capsys):
-    # Seed 901 is not the training seed (1): these scenes were never seen. Measured: 9 of these 12
-    # (80 % of 40 such scenes); an untrained cffgn scores 0 of 12 and 0 of 40.
+    # Seed 901 is not the training seed (1): these scenes were never seen. Measured: 10 of these 12
+    # (85 % of 40 such scenes); an untrained cffgn scores 0 of 12 and 0 of 40.
     generate_dataset(tmp_path, 12, 901, "cornell", 1, 1, 1, None)
     assert evaluate_main(["--weights", str(CHECKPOINT), "--dataset", "synthetic", "--root", str(tmp_path),
                           "--all", "--json"]) == 0
@@ -64,11 +82,11 @@ def test_it_grasps_synthetic_scenes_it_never_saw(tmp_path, capsys):
 
 @pytest.mark.parametrize("rotations, at_least", [(1, 36), (4, 42)])
 def test_real_cornell_development_set(sample_data, capsys, rotations, at_least):
-    # The 49 real images of 12 objects that chose the shipped epoch (never trained on). Measured:
-    # 40 of 49 (81.6 %); the model before the depth-tilt stage scored 32 of 49, and the bound
-    # sits between them, so a regression to it fails here. With the four quarter turns averaged:
-    # 44 of 49 (ranked by Q x the turns' agreement on the angle; 43 by Q alone); the bound is above
-    # the plain 40, so turns that stopped helping fail here.
+    # The 49 real images of 12 objects that chose the stage-2 recipe (never trained on). Measured:
+    # 38 of 49 (77.6 %); the model before the depth-tilt stage scored 32 of 49, and the bound
+    # sits between them, so a regression to it fails here. With the four quarter turns averaged
+    # (peaks ranked by Q x the turns' agreement on the angle): 46 of 49; the bound is above the
+    # plain 38, so turns that stopped helping fail here.
     dev = sample_data / "cornell-dev"
     if not dev.is_dir():
         pytest.skip(f"{dev} is not there")
@@ -86,10 +104,10 @@ def test_real_samples_are_scored(sample_data, capsys):
     assert result["n"] == 2 and result["trained_on"] == ["cornell:data/synthetic"]
 
 
-@pytest.mark.parametrize("rotations, at_least", [(1, 23), ("auto", 34)])
+@pytest.mark.parametrize("rotations, at_least", [(1, 28), ("auto", 34)])
 def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least):
     # What a client gets posting the 49 development images with no ROI: the centred 224 x 224
-    # square, checks on. Measured: 27 of 49 in one pass, 38 with the default rotations=auto (four
+    # square, checks on. Measured: 32 of 49 in one pass, 37 with the default rotations=auto (four
     # turns at this size); the bound on auto sits between them, so a default that stopped turning
     # such windows fails here.
     from grasp.checks import Gripper

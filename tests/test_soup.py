@@ -47,7 +47,7 @@ def test_the_soup_is_the_mean_of_the_weights_and_statistics(tmp_path):
 def test_members_with_other_splits_give_a_soup_without_a_test_fold(tmp_path):
     paths = [_member(tmp_path, "a", 0), _member(tmp_path, "b", 1, seed=1)]  # seed 1: another split
     _, config = soup(paths)
-    assert "training" not in config and "data" not in config
+    assert "training" not in config and config["data"] == ["cornell:data/synthetic"]  # same data, other folds
 
 
 def test_refusals(tmp_path, capsys):

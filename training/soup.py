@@ -7,9 +7,9 @@ Fine-tunes of one starting point stay in one basin of the loss, so the mean of t
 network of its own: the same architecture, size and speed as each member, not an ensemble (one
 forward pass). BatchNorm's running means and variances are averaged like the weights. Members must
 share the architecture and everything the config says about the input (sizes, normalisation,
-width scale); the soup's config lists them with their weights' sha256. It keeps the members'
-training split only where they all had the same one, so an evaluation with ``--split`` never
-scores a soup on images one of its members trained on.
+width scale); the soup's config lists them with their weights' sha256, and their data where they
+all trained on the same. It keeps the members' training split only where they all had the same
+one, so an evaluation with ``--split`` never scores a soup on images one of its members trained on.
 
 Networks trained apart from different initialisations need not share a basin, and their mean can
 be a broken network. The tool warns where the members' configs name different starting weights
@@ -65,9 +65,10 @@ def soup(paths: list[str | Path]) -> tuple[torch.nn.Module, dict]:
     if len(starts) > 1 or "" in starts:
         config["soup"]["warning"] = ("the members do not all name the same starting weights (init_weights: "
                                      f"{sorted(s or 'none, from scratch' for s in starts)}): their mean may not be a working network")
+    if all(c.get("data") == first_config.get("data") for _, c in members):  # what it learned from
+        config["data"] = first_config.get("data")
     if all(all(t.get(k) == trainings[0].get(k) for k in SPLIT_KEYS) for t in trainings):
         config["training"] = {k: trainings[0].get(k) for k in SPLIT_KEYS}
-        config["data"] = first_config.get("data")
     return first_model.eval(), config
 
 
