@@ -7,9 +7,10 @@ Everything runs through ``service.pipeline.predict_checked`` (the ONNX model thr
 ``service.runner.GraspRunner``, the checks and the ranking exactly as POST /grasp does after decoding).
 
 Realcam frames (``--root``, default ``$CFFGN_SAMPLE_DATA/realcam``: one folder per frame with
-``rgb.png``, ``depth.tiff`` and ``camera_info.yaml``, some with ``mask.png``), four views (``VIEWS``): the
-whole frame at its own resolution (size=native) and at size=auto, and roi=auto (the square around
-the objects found in the depth, ``grasp.region``) at its own resolution and at size=auto.
+``rgb.png``, ``depth.tiff`` and ``camera_info.yaml``, some with ``mask.png``), five views (``VIEWS``): the
+frame posted as it is (POST /grasp's defaults with the intrinsics: the centred 224 x 224 square),
+the whole frame at its own resolution (size=native) and at size=auto, and roi=auto (the square
+around the objects found in the depth, ``grasp.region``) at its own resolution and at size=auto.
 ``--resample F`` first resamples every frame (and its intrinsics) as a camera of F times the
 resolution would see it: what a fixed size costs on another camera.
 A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
@@ -60,9 +61,11 @@ REALCAM_UNDER_SAMPLES = "realcam"
 CORNELL_UNDER_SAMPLES = "cornell-dev/01"
 # Cornell windows: the protocol's, centred on the labels, and the service's default (the image as posted)
 CORNELL_WINDOWS = ("labelled window", "posted as it is")
-# view name -> (roi, size) of POST /grasp; roi None = the whole frame
-VIEWS = {"whole frame": (None, "native"), "whole frame, size=auto": (None, "auto"), "roi=auto": ("auto", "native"),
-         "roi=auto, size=auto": ("auto", "auto")}
+# view name -> POST /grasp's roi and size (none: its defaults, the centred square); WHOLE_FRAME: 0,0,width,height
+WHOLE_FRAME = "whole"
+VIEWS = {"posted as it is": {}, "whole frame": {"roi": WHOLE_FRAME, "size": "native"},
+         "whole frame, size=auto": {"roi": WHOLE_FRAME, "size": "auto"}, "roi=auto": {"roi": "auto", "size": "native"},
+         "roi=auto, size=auto": {"roi": "auto", "size": "auto"}}
 TILE = (200, 150)  # contact sheet tile, width x height (a sheet of about 2 MB)
 SHEET_COLUMNS = 4  # frames per row (each frame: checks off | checks on)
 
@@ -125,10 +128,12 @@ def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
 
 def frame_options(frame: Frame, view: str, checks: bool, rotations: int | str = 1) -> GraspOptions:
     height, width = frame.depth.shape
-    roi, size = VIEWS[view]
+    window = dict(VIEWS[view])
+    if window.get("roi") == WHOLE_FRAME:
+        window["roi"] = f"0,0,{width},{height}"
     k = frame.intrinsics
-    return GraspOptions(roi=roi or f"0,0,{width},{height}", size=size, top_k=1, maps="none", checks=checks,
-                        rotations=rotations, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
+    return GraspOptions(**window, top_k=1, maps="none", checks=checks, rotations=rotations,
+                        fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
 
 
 def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: Gripper) -> tuple[Grasp | None, int]:

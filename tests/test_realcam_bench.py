@@ -3,7 +3,7 @@
 The bounds are loose versions of what the shipped model measured (docs/depth-checks.md): with the
 checks on, 5 of these 6 frames have a sound top grasp over the whole frame, 1 with them off; with
 roi=auto 6 and 3, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and
-0). Cornell dev top-1 in one pass: 39 / 49 with the checks on, 38 off, on the labels' window; 32
+0; posted as they are, the centred square: 2 and 2). Cornell dev top-1 in one pass: 39 / 49 with the checks on, 38 off, on the labels' window; 32
 posted as they are.
 """
 from __future__ import annotations
@@ -58,6 +58,9 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
     assert sound["roi=auto", True] >= sound["whole frame", True] and sound["roi=auto", False] >= 3, sound
     primesense = [v for _, v, _ in results["roi=auto", False] if v.by_mask]
     assert len(primesense) == 2 and all(v.on_object for v in primesense), primesense
+    # Posted as they are (the centred square), the single objects near the middle are found too.
+    posted = [v for _, v, _ in results["posted as it is", True] if v.by_mask]
+    assert len(posted) == 2 and all(v.on_object for v in posted), posted
     # Where the judge's tests are the checks' own (frames without a mask), a sound top grasp with the
     # checks on is one that passed them: a frame with no passing candidate has none. (On a masked
     # frame the judge goes by the mask, so a grasp on the object that fails, say, in_image is sound.)

@@ -193,3 +193,30 @@ def test_training_turn_consistency_is_zero_for_the_maps_of_turned_grasps_and_not
     same_angle = GraspMaps(*(np.rot90(a, k) for a in original.to_array()))  # pixels turned, angle not
     wrong = float(turn_consistency_loss(as_pred(original), as_pred(same_angle), k))
     assert (wrong > 0.01) == (k % 2 == 1)  # a half turn leaves the doubled angle as it is
+
+
+def test_the_teacher_target_is_what_the_service_makes_of_four_turns():
+    torch = pytest.importorskip("torch")
+    from grasp.maps import _agreement
+    from grasp.rotations import average, unturned
+    from training.model import build_model
+    from training.train import turned_teacher_targets
+
+    torch.manual_seed(0)
+    teacher = build_model("cffgn").eval()
+    x = torch.randn(2, 4, 64, 64)
+    target = turned_teacher_targets(teacher, x).numpy()
+    plain = turned_teacher_targets(teacher, x, agreement=False).numpy()
+    for i in range(2):
+        views = []
+        for k in range(4):
+            with torch.no_grad():
+                out = teacher(torch.rot90(x[i:i + 1], k, dims=(2, 3)))
+            views.append(unturned(GraspMaps(*(o[0, 0].numpy() for o in out)), k))
+        mean = average(views)
+        expected_q = mean.q * _agreement(np.hypot(mean.cos2, mean.sin2), mean.view_lengths)
+        for got, want in zip(target[i], (expected_q, mean.cos2, mean.sin2, mean.width)):
+            np.testing.assert_allclose(got, want, atol=1e-5)
+        np.testing.assert_allclose(plain[i, 0], mean.q, atol=1e-5)
+        np.testing.assert_allclose(plain[i, 1:], target[i, 1:], atol=1e-6)
+    assert (target[:, 0] <= torch.stack([teacher(torch.rot90(x, k, dims=(2, 3)))[0] for k in range(4)]).max().item() + 1e-6).all()

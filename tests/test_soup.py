@@ -126,6 +126,7 @@ def test_a_recipe_trains_its_missing_members_then_averages_them(tmp_path, capsys
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "a"\n', 2, "distinct names"),
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nepochs = 3\n', 2, "member b: unknown keys ['epochs']"),
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\n', 0, "member a: epoch must be a whole number >= 1"),
+    ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nset = "seed=1"\n', 2, "member b: set must be a list"),
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nset = ["colour_dropout=2"]\n', 1, "member b did not write"),
 ])
 def test_bad_recipes_are_clear_errors(tmp_path, capsys, members, epoch, message):

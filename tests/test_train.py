@@ -279,3 +279,37 @@ def test_turn_consistency_makes_the_network_agree_with_itself_turned(scenes, tmp
     assert disagreement[100] < 0.5 * disagreement[0], disagreement
     with pytest.raises(ValueError, match="turn_consistency must be a number >= 0"):
         validate(config_from_dict({"turn_consistency": -1, "data": [{"kind": "cornell", "root": "x"}]}))
+
+
+def test_distillation_pulls_the_network_to_its_teachers_four_turns(scenes, tmp_path):
+    from training.sources import build_split_datasets
+    from training.train import grasp_loss, turned_teacher_targets
+
+    teacher_run = tmp_path / "teacher"
+    assert train_main(_overrides(scenes, teacher_run, "epochs=2", "batch_size=2", "lr=3e-3")) == 0
+    teacher = load_checkpoint(teacher_run / "last.pt")[0].eval()
+    config = config_from_dict({"data": [{"kind": "cornell", "root": str(scenes)}], "folds": 5, "val_fraction": 0.25,
+                               "augment": False})
+    validate(config)
+    train_views = build_split_datasets(config)[0]
+    x = torch.stack([view for view, _, _ in (train_views[i] for i in range(len(train_views)))])
+    target = turned_teacher_targets(teacher, x)
+    distance = {}
+    for weight in (0, 1):
+        out = tmp_path / f"student{weight}"
+        extra = [f"teacher_weights={teacher_run / 'last.pt'}", f"distil_weight={weight}"] if weight else []
+        assert train_main(_overrides(scenes, out, "epochs=3", "batch_size=1", "lr=3e-3", "augment=false", *extra)) == 0
+        with torch.no_grad():
+            distance[weight] = float(grasp_loss(load_checkpoint(out / "last.pt")[0].eval()(x), target, "smooth_l1"))
+    assert distance[1] < 0.9 * distance[0], distance  # measured: 0.070 against 0.085 (same seed, same steps)
+
+
+@pytest.mark.parametrize("settings, message", [
+    ({"distil_weight": 0.5}, "distil_weight > 0 and teacher_weights go together"),
+    ({"teacher_weights": "x.pt"}, "distil_weight > 0 and teacher_weights go together"),
+    ({"distil_weight": 1.5, "teacher_weights": "x.pt"}, "distil_weight must be a number in [0, 1]"),
+    ({"distil_weight": 0.5, "teacher_weights": "missing.pt"}, "teacher_weights: checkpoint not found"),
+])
+def test_bad_distillation_settings_are_refused(settings, message):
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        validate(config_from_dict({**settings, "data": [{"kind": "cornell", "root": "x"}]}))

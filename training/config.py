@@ -48,6 +48,9 @@ class TrainConfig:
     off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
     q_target: str = "middle_third"  # Q's training target over a grasp's middle third: middle_third (1) | gaussian
     turn_consistency: float = 0.0  # weight of a loss asking the maps of the view turned by a quarter turn, turned back, to match
+    teacher_weights: str = ""  # a checkpoint whose maps over the four quarter turns, averaged, are a second target
+    distil_weight: float = 0.0  # the loss's share that is the teacher's (0: labels only, 1: teacher only)
+    distil_agreement: bool = True  # the teacher's Q times its turns' agreement on the angle (false: Q's mean)
     augment: bool = True
     max_rotation_deg: float = 30.0  # augmentation: the view's random rotation, +- this (the paper's 30)
     depth_tilt_m: float = 0.0  # augmentation: a random plane added to the depth, +- this across the view
@@ -151,6 +154,14 @@ def validate(cfg: TrainConfig) -> None:
         raise ValueError(f"q_target must be one of {Q_TARGETS}, got {cfg.q_target!r}")
     if not cfg.turn_consistency >= 0:
         raise ValueError(f"turn_consistency must be a number >= 0, got {cfg.turn_consistency!r}")
+    if not 0 <= cfg.distil_weight <= 1:
+        raise ValueError(f"distil_weight must be a number in [0, 1], got {cfg.distil_weight!r}")
+    if (cfg.distil_weight > 0) != bool(cfg.teacher_weights):
+        raise ValueError("distil_weight > 0 and teacher_weights go together: give both or neither")
+    if cfg.teacher_weights and not Path(cfg.teacher_weights).is_file():
+        raise ValueError(f"teacher_weights: checkpoint not found: {cfg.teacher_weights}")
+    if cfg.distil_weight > 0 and cfg.turn_consistency > 0:
+        raise ValueError("distil_weight and turn_consistency are two ways to the same end: use one")
     if not 0 <= cfg.off_grasp_weight <= 1:
         raise ValueError(f"off_grasp_weight must be a number in [0, 1], got {cfg.off_grasp_weight!r}")
     cfg.augment_config()  # its own checks, one place for the augmentations' ranges

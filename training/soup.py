@@ -91,17 +91,27 @@ def read_recipe(path: str | Path) -> dict:
     names = [m.get("name") for m in members]
     if len(members) < 2 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
         raise ValueError(f"recipe {path} needs at least two [[member]] tables with distinct names")
+    for where, table in [("", recipe), *((f", member {m['name']}", m) for m in members)]:
+        unknown = set(table) - {"name", "set", "epoch"} if table is not recipe else set()
+        if unknown:
+            raise ValueError(f"recipe {path}{where}: unknown keys {sorted(unknown)}")
+        sets = table.get("set", [])
+        if not isinstance(sets, list) or not all(isinstance(item, str) for item in sets):
+            raise ValueError(f"recipe {path}{where}: set must be a list of \"KEY=VALUE\" strings, got {sets!r}")
     for member in members:
-        if set(member) - {"name", "set", "epoch"}:
-            raise ValueError(f"recipe {path}, member {member['name']}: unknown keys {sorted(set(member) - {'name', 'set', 'epoch'})}")
-        epoch = member.get("epoch", recipe["epoch"])
-        if not isinstance(epoch, int) or epoch < 1:
+        epoch = member_epoch(recipe, member)
+        if not isinstance(epoch, int) or isinstance(epoch, bool) or epoch < 1:
             raise ValueError(f"recipe {path}, member {member['name']}: epoch must be a whole number >= 1, got {epoch!r}")
     return recipe
 
 
+def member_epoch(recipe: dict, member: dict) -> int:
+    """The epoch whose checkpoint the member gives: its own, else the recipe's."""
+    return member.get("epoch", recipe["epoch"])
+
+
 def member_checkpoint(recipe: dict, member: dict) -> Path:
-    return Path(recipe["runs"]) / member["name"] / f"epoch{member.get('epoch', recipe['epoch'])}.pt"
+    return Path(recipe["runs"]) / member["name"] / f"epoch{member_epoch(recipe, member)}.pt"
 
 
 def train_members(recipe: dict, overrides: list[str] = ()) -> list[Path]:
@@ -139,7 +149,7 @@ def training_log(recipe: dict, paths: list[Path]) -> list[dict]:
     lines = [{"stage": 1, **row} for row in epochs(Path(init).parent / "metrics.jsonl")] if init else []
     for member, path in zip(recipe["member"], paths):
         lines += [{"stage": 2, "member": member["name"], **row}
-                  for row in epochs(path.parent / "metrics.jsonl", member.get("epoch", recipe["epoch"]))]
+                  for row in epochs(path.parent / "metrics.jsonl", member_epoch(recipe, member))]
     return lines
 
 

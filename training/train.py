@@ -76,16 +76,18 @@ def seed_everything(seed: int) -> None:
 
 
 def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str,
-               off_grasp_weight: float = 1.0) -> torch.Tensor:
+               off_grasp_weight: float = 1.0, grasp_pixels: torch.Tensor | None = None) -> torch.Tensor:
     """Sum over the four maps (q, cos2, sin2, width) of the per-map mean loss.
 
     Q is averaged over every pixel. The angle and width maps are a weighted mean: weight 1 on the
-    grasp pixels (target Q > 0), `off_grasp_weight` elsewhere. 1 is the plain mean over all pixels
-    (GG-CNN, GR-ConvNet); 0 scores them on grasp pixels only; in between, the zeros around the
-    grasps (a few percent of the pixels are grasps) no longer outweigh the openings on them.
+    grasp pixels (target Q > 0, or ``grasp_pixels`` where given), `off_grasp_weight` elsewhere. 1 is
+    the plain mean over all pixels (GG-CNN, GR-ConvNet); 0 scores them on grasp pixels only; in
+    between, the zeros around the grasps (a few percent of the pixels are grasps) no longer outweigh
+    the openings on them.
     """
     fn = F.smooth_l1_loss if kind == "smooth_l1" else F.mse_loss
-    weight = torch.where(target[:, 0:1] > 0, 1.0, float(off_grasp_weight))
+    on_grasps = target[:, 0:1] > 0 if grasp_pixels is None else grasp_pixels
+    weight = torch.where(on_grasps, 1.0, float(off_grasp_weight))
     # Clamped, not branched on: with no weight at all (no grasp pixels, weight 0) the term is 0.
     total_weight = weight.sum().clamp_min(1e-12)
     total = fn(pred[0].float(), target[:, 0:1])
@@ -95,20 +97,38 @@ def grasp_loss(pred: tuple[torch.Tensor, ...], target: torch.Tensor, kind: str,
     return total
 
 
+def unturned(maps: tuple[torch.Tensor, ...], k: int) -> tuple[torch.Tensor, ...]:
+    """The maps (q, cos2, sin2, width; N x 1 x H x W) of an input turned by ``k`` quarter turns, in the
+    unturned input's pixels and angles, as ``grasp.rotations.unturned`` turns them back: the pixels
+    by ``-k`` quarter turns, the doubled angle's cos and sin negated for odd ``k``."""
+    sign = -1.0 if k % 2 else 1.0
+    return tuple(torch.rot90(m, -k, dims=(2, 3)) * (sign if name in ("cos2", "sin2") else 1.0)
+                 for name, m in zip(MAP_NAMES, maps))
+
+
 def turn_consistency_loss(pred: tuple[torch.Tensor, ...], turned_pred: tuple[torch.Tensor, ...], k: int) -> torch.Tensor:
     """How far the maps of the input turned by ``k`` quarter turns, turned back, are from the maps of
     the input itself: the mean squared difference, summed over the four maps (q, cos2, sin2, width).
-
-    Turned back as ``grasp.rotations.unturned`` does: the pixels by ``-k`` quarter turns, the doubled
-    angle's cos and sin negated for odd ``k``. It asks for what averaging the turns at test time
-    gives (peaks that every orientation agrees on) from one pass, on every pixel, grasps or not.
+    It asks for what averaging the turns at test time gives (peaks that every orientation agrees
+    on) from one pass, on every pixel, grasps or not.
     """
-    sign = -1.0 if k % 2 else 1.0
-    total = pred[0].new_zeros(())
-    for name, p, t in zip(MAP_NAMES, pred, turned_pred):
-        back = torch.rot90(t, -k, dims=(2, 3)) * (sign if name in ("cos2", "sin2") else 1.0)
-        total = total + F.mse_loss(p.float(), back.float())
-    return total
+    return sum((F.mse_loss(p.float(), back.float()) for p, back in zip(pred, unturned(turned_pred, k))),
+               pred[0].new_zeros(()))
+
+
+@torch.no_grad()
+def turned_teacher_targets(teacher: torch.nn.Module, x: torch.Tensor, agreement: bool = True) -> torch.Tensor:
+    """What the service's ``rotations=4`` makes of ``teacher`` on ``x``, as an N x 4 x H x W target:
+    its maps over the four quarter turns, turned back and averaged (``grasp.rotations.average``),
+    with Q times the turns' agreement on the angle where ``agreement`` (``grasp.maps``: the averaged
+    angle vector's length over the views' mean length, per pixel, unsmoothed), which is what the
+    service ranks the peaks by. Learning it asks one pass for the four turns' peaks."""
+    views = [unturned(teacher(torch.rot90(x, k, dims=(2, 3))), k) for k in range(4)]
+    q, cos2, sin2, width = (torch.stack([v[i].float() for v in views]).mean(0) for i in range(4))
+    if agreement:
+        view_length = torch.stack([torch.hypot(v[1].float(), v[2].float()) for v in views]).mean(0)
+        q = q * torch.where(view_length > 0, torch.hypot(cos2, sin2) / view_length.clamp_min(1e-12), 0.0).clamp(max=1.0)
+    return torch.cat([q, cos2, sin2, width], dim=1)
 
 
 def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
@@ -162,6 +182,8 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
         _say(rt, f"resumed from {state_path} at epoch {progress['epoch']}")
     net = torch.nn.parallel.DistributedDataParallel(model) if rt.distributed else model
     precision = mixed_precision(cfg, rt.device)
+    teacher = load_checkpoint(cfg.teacher_weights)[0].to(rt.device).eval().requires_grad_(False) \
+        if cfg.distil_weight > 0 else None
 
     for epoch in range(progress["epoch"], cfg.epochs):
         started = time.perf_counter()
@@ -169,7 +191,8 @@ def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
             sampler.set_epoch(epoch)
         if cfg.augment_every_epoch:
             train_set.set_epoch(epoch)  # per-epoch augmentation, deterministic by seed
-        train_loss = _train_one_epoch(net, loader, optimiser, precision, cfg, rt, f"epoch {epoch + 1}/{cfg.epochs}")
+        train_loss = _train_one_epoch(net, loader, optimiser, precision, cfg, rt, f"epoch {epoch + 1}/{cfg.epochs}",
+                                      teacher)
         scheduler.step()
         val_accuracy, val_n = accuracy_on(model, val_set, rt.device, batch_size=cfg.batch_size,
                                           rank=rt.rank, world=rt.world)
@@ -248,8 +271,10 @@ def mixed_precision(cfg: TrainConfig, device: torch.device) -> Precision:
 
 
 def _train_one_epoch(net: torch.nn.Module, loader: DataLoader, optimiser, precision: Precision, cfg: TrainConfig,
-                     rt: Runtime, title: str) -> float:
-    """One pass over the loader (at most ``max_batches_per_epoch`` batches); the mean loss over all ranks."""
+                     rt: Runtime, title: str, teacher: torch.nn.Module | None = None) -> float:
+    """One pass over the loader (at most ``max_batches_per_epoch`` batches); the mean loss over all ranks.
+    With a ``teacher``, the loss is ``1 - distil_weight`` of the labels' and ``distil_weight`` of the
+    teacher's turned targets' (weighed on the labels' grasp pixels as the labels are)."""
     net.train()
     total, count = 0.0, 0
     limit = cfg.max_batches_per_epoch or len(loader)
@@ -265,6 +290,12 @@ def _train_one_epoch(net: torch.nn.Module, loader: DataLoader, optimiser, precis
                 pred = tuple(p[: len(x)] for p in both)
                 loss = grasp_loss(pred, y, cfg.loss, cfg.off_grasp_weight)
                 loss = loss + cfg.turn_consistency * turn_consistency_loss(pred, tuple(p[len(x):] for p in both), k)
+            elif teacher is not None:
+                pred = net(x)
+                taught = grasp_loss(pred, turned_teacher_targets(teacher, x, cfg.distil_agreement), cfg.loss, cfg.off_grasp_weight,
+                                    grasp_pixels=y[:, 0:1] > 0)
+                loss = (1 - cfg.distil_weight) * grasp_loss(pred, y, cfg.loss, cfg.off_grasp_weight) \
+                    + cfg.distil_weight * taught
             else:
                 loss = grasp_loss(net(x), y, cfg.loss, cfg.off_grasp_weight)
         optimiser.zero_grad(set_to_none=True)
