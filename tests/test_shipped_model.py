@@ -1,5 +1,6 @@
 """The model the repository ships: its checkpoint loads, its ONNX is that checkpoint, it grasps."""
 import json
+import tomllib
 
 import numpy as np
 import onnx
@@ -44,9 +45,11 @@ def test_checkpoint_is_the_soup_of_the_shipped_recipe(shipped):
     assert [(m["name"], m["set"]) for m in members] == [(m["name"], m.get("set", [])) for m in recipe["member"]]
     assert [m["path"] for m in members] == [str(member_checkpoint(recipe, m)) for m in recipe["member"]]
     assert all(len(m["weights_sha256"]) == 64 for m in members) and "warning" not in config["soup"]
-    for member in recipe["member"]:
-        cfg = load_config(REPO_ROOT / recipe["base"], [*recipe["set"], *member.get("set", [])])
-        assert cfg.init_weights == "runs/synthetic/best.pt" and cfg.depth_tilt_m == 0.8 and cfg.colour_jitter == 0.3
+    base = tomllib.loads((REPO_ROOT / recipe["base"]).read_text())
+    assert base["init_weights"] == "runs/synthetic/best.pt" and base["depth_tilt_m"] == 0.8 and base["colour_jitter"] == 0.3
+    for member in recipe["member"]:  # the stage-1 weights are not in a clone: validated against an existing file
+        cfg = load_config(REPO_ROOT / recipe["base"], [*recipe["set"], *member.get("set", []), f"init_weights={CHECKPOINT}"])
+        assert cfg.depth_tilt_m == 0.8 and cfg.epochs == 6
 
 
 def test_onnx_is_the_checkpoint(shipped):
