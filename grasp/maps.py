@@ -115,6 +115,7 @@ def _check_shape(shape) -> tuple[int, int]:
 
 
 Q_TARGETS = ("middle_third", "gaussian")
+DEFAULT_Q_TARGET = Q_TARGETS[0]  # the paper's: Q = 1 over each middle third
 
 
 def _middle_third(g: Grasp, h: int, w: int, q_target: str):
@@ -145,7 +146,7 @@ def _middle_third(g: Grasp, h: int, w: int, q_target: str):
     return slice(r0, r1), slice(c0, c1), inside, q.astype(np.float32)
 
 
-def draw_targets(grasps: Sequence[Grasp], shape, q_target: str = "middle_third") -> GraspMaps:
+def draw_targets(grasps: Sequence[Grasp], shape, q_target: str = DEFAULT_Q_TARGET) -> GraspMaps:
     """Training targets for ``grasps`` on an image of ``shape`` ``(H, W)``.
 
     A pixel belongs to a rectangle's middle third when its centre lies inside it (exact test in

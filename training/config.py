@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_origin, get_type_hints
 
-from grasp.maps import Q_TARGETS
+from grasp.maps import DEFAULT_Q_TARGET, Q_TARGETS
 from training.data.augment import AugmentConfig
 
 
@@ -46,7 +46,7 @@ class TrainConfig:
     patience: int = 20
     loss: str = "smooth_l1"  # smooth_l1 | mse, summed over the four maps
     off_grasp_weight: float = 1.0  # angle/width loss weight away from grasps (1: all pixels alike, 0: grasps only)
-    q_target: str = "middle_third"  # Q's training target over a grasp's middle third: middle_third (1) | gaussian
+    q_target: str = DEFAULT_Q_TARGET  # Q's training target over a grasp's middle third: middle_third (1) | gaussian
     turn_consistency: float = 0.0  # weight of a loss asking the maps of the view turned by a quarter turn, turned back, to match
     teacher_weights: str = ""  # a checkpoint whose maps over the four quarter turns, averaged, are a second target
     distil_weight: float = 0.0  # the loss's share that is the teacher's (0: labels only, 1: teacher only)

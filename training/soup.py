@@ -91,17 +91,18 @@ def read_recipe(path: str | Path) -> dict:
     names = [m.get("name") for m in members]
     if len(members) < 2 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
         raise ValueError(f"recipe {path} needs at least two [[member]] tables with distinct names")
-    for where, table in [("", recipe), *((f", member {m['name']}", m) for m in members)]:
-        unknown = set(table) - {"name", "set", "epoch"} if table is not recipe else set()
-        if unknown:
-            raise ValueError(f"recipe {path}{where}: unknown keys {sorted(unknown)}")
-        sets = table.get("set", [])
-        if not isinstance(sets, list) or not all(isinstance(item, str) for item in sets):
-            raise ValueError(f"recipe {path}{where}: set must be a list of \"KEY=VALUE\" strings, got {sets!r}")
     for member in members:
+        where = f"recipe {path}, member {member['name']}"
+        unknown = set(member) - {"name", "set", "epoch"}
+        if unknown:
+            raise ValueError(f"{where}: unknown keys {sorted(unknown)}")
         epoch = member_epoch(recipe, member)
         if not isinstance(epoch, int) or isinstance(epoch, bool) or epoch < 1:
-            raise ValueError(f"recipe {path}, member {member['name']}: epoch must be a whole number >= 1, got {epoch!r}")
+            raise ValueError(f"{where}: epoch must be a whole number >= 1, got {epoch!r}")
+    for where, table in [(f"recipe {path}", recipe), *((f"recipe {path}, member {m['name']}", m) for m in members)]:
+        sets = table.get("set", [])
+        if not isinstance(sets, list) or not all(isinstance(item, str) for item in sets):
+            raise ValueError(f"{where}: set must be a list of \"KEY=VALUE\" strings, got {sets!r}")
     return recipe
 
 

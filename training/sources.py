@@ -13,6 +13,7 @@ from typing import Sequence
 import numpy as np
 from torch.utils.data import ConcatDataset
 
+from grasp.maps import DEFAULT_Q_TARGET
 from training.config import TrainConfig
 from training.data.augment import AugmentConfig
 from training.data.cornell import CornellDataset
@@ -58,7 +59,7 @@ class GraspConcat(ConcatDataset):
 
 
 def _torch_view(source, kind: str, indices: Sequence[int], size: int, augment: bool | AugmentConfig, seed: int,
-                q_target: str = "middle_third"):
+                q_target: str = DEFAULT_Q_TARGET):
     return GraspTorchDataset(source, list(indices), crop=CROP[kind], size=size, augment=augment, seed=seed,
                              q_target=q_target)
 

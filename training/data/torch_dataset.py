@@ -35,7 +35,7 @@ from torch.utils.data import Dataset
 
 from grasp.constants import CROP_SIZE
 from grasp.inputs import make_input
-from grasp.maps import draw_targets
+from grasp.maps import DEFAULT_Q_TARGET, draw_targets
 from grasp.rectangle import Grasp
 from training.data.augment import (AugmentConfig, compose, random_affine, random_colour, random_colour_dropout,
                                    random_colour_patches, random_depth_tilt, warp_sample)
@@ -87,7 +87,7 @@ class GraspTorchDataset(Dataset):
 
     def __init__(self, dataset: GraspDataset, indices: Sequence[int] | None = None, crop: str = "grasps",
                  size: int = CROP_SIZE, augment: bool | AugmentConfig = False, seed: int = 0,
-                 q_target: str = "middle_third"):
+                 q_target: str = DEFAULT_Q_TARGET):
         if crop not in CROP_MODES:
             raise ValueError(f"crop must be one of {CROP_MODES}, got {crop!r}")
         if int(size) < 1:
