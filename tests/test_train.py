@@ -259,20 +259,26 @@ def test_q_target_reaches_the_training_targets(scenes):
         validate(config_from_dict({**base, "q_target": "cone"}))
 
 
-def test_turn_consistency_makes_the_network_agree_with_itself_turned(scenes, tmp_path):
+def _training_views(scenes: Path) -> torch.Tensor:
+    """The training split's views of ``scenes`` (the folds of ``_overrides``), unaugmented, as one batch."""
     from training.sources import build_split_datasets
-    from training.train import turn_consistency_loss
 
     config = config_from_dict({"data": [{"kind": "cornell", "root": str(scenes)}], "folds": 5, "val_fraction": 0.25,
                                "augment": False})
     validate(config)
     train_views = build_split_datasets(config)[0]
+    return torch.stack([view for view, _, _ in (train_views[i] for i in range(len(train_views)))])
+
+
+def test_turn_consistency_makes_the_network_agree_with_itself_turned(scenes, tmp_path):
+    from training.train import turn_consistency_loss
+
+    x = _training_views(scenes)
     disagreement = {}
     for weight in (0, 100):
         out = tmp_path / f"run{weight}"
         assert train_main(_overrides(scenes, out, "epochs=3", "batch_size=1", "lr=3e-3", f"turn_consistency={weight}")) == 0
         model = load_checkpoint(out / "last.pt")[0].eval()
-        x = torch.stack([view for view, _, _ in (train_views[i] for i in range(len(train_views)))])
         with torch.no_grad():
             disagreement[weight] = sum(float(turn_consistency_loss(model(x), model(torch.rot90(x, k, dims=(2, 3))), k))
                                        for k in (1, 2, 3))
@@ -282,17 +288,12 @@ def test_turn_consistency_makes_the_network_agree_with_itself_turned(scenes, tmp
 
 
 def test_distillation_pulls_the_network_to_its_teachers_four_turns(scenes, tmp_path):
-    from training.sources import build_split_datasets
     from training.train import grasp_loss, turned_teacher_targets
 
     teacher_run = tmp_path / "teacher"
     assert train_main(_overrides(scenes, teacher_run, "epochs=2", "batch_size=2", "lr=3e-3")) == 0
     teacher = load_checkpoint(teacher_run / "last.pt")[0].eval()
-    config = config_from_dict({"data": [{"kind": "cornell", "root": str(scenes)}], "folds": 5, "val_fraction": 0.25,
-                               "augment": False})
-    validate(config)
-    train_views = build_split_datasets(config)[0]
-    x = torch.stack([view for view, _, _ in (train_views[i] for i in range(len(train_views)))])
+    x = _training_views(scenes)
     target = turned_teacher_targets(teacher, x)
     distance = {}
     for weight in (0, 1):
