@@ -8,9 +8,9 @@ Everything runs through ``service.pipeline.predict_checked`` (the ONNX model thr
 
 Realcam frames (``--root``, default ``$CFFGN_SAMPLE_DATA/realcam``: one folder per frame with
 ``rgb.png``, ``depth.tiff`` and ``camera_info.yaml``, some with ``mask.png``), five views (``VIEWS``): the
-frame posted as it is (POST /grasp's defaults with the intrinsics: the centred 224 x 224 square),
-the whole frame at its own resolution (size=native) and at size=auto, and roi=auto (the square
-around the objects found in the depth, ``grasp.region``) at its own resolution and at size=auto.
+centred 224 x 224 square (roi=centre), the whole frame at its own resolution (size=native) and at
+size=auto, and roi=auto (the square around the objects found in the depth, ``grasp.region``) at its
+own resolution and at size=auto, which is what POST /grasp does by default with the intrinsics.
 ``--resample F`` first resamples every frame (and its intrinsics) as a camera of F times the
 resolution would see it: what a fixed size costs on another camera.
 A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
@@ -22,7 +22,8 @@ reported on its own for the frames that have masks.
 Cornell (``--cornell``, default ``$CFFGN_SAMPLE_DATA/cornell-dev/01``, pcdXXXXcpos.txt images), two
 windows (``CORNELL_WINDOWS``): the Cornell protocol's ROI (the 224 x 224 window centred on the mean
 of the labelled centres kept inside the image, at size 224, as training evaluates), and the image
-posted as it is (POST /grasp's default ROI, the centred square, which knows nothing of the labels);
+posted as it is (POST /grasp's default ROI without intrinsics, the centred square, which knows nothing
+of the labels);
 no intrinsics, so the checks are the pixel-space ones. A prediction succeeds when
 ``grasp.metric.grasp_success`` matches it to a labelled rectangle.
 
@@ -61,9 +62,9 @@ REALCAM_UNDER_SAMPLES = "realcam"
 CORNELL_UNDER_SAMPLES = "cornell-dev/01"
 # Cornell windows: the protocol's, centred on the labels, and the service's default (the image as posted)
 CORNELL_WINDOWS = ("labelled window", "posted as it is")
-# view name -> POST /grasp's roi and size (none: its defaults, the centred square); WHOLE_FRAME: 0,0,width,height
+# view name -> POST /grasp's roi and size; WHOLE_FRAME: 0,0,width,height
 WHOLE_FRAME = "whole"
-VIEWS = {"posted as it is": {}, "whole frame": {"roi": WHOLE_FRAME, "size": "native"},
+VIEWS = {"centred square": {"roi": "centre"}, "whole frame": {"roi": WHOLE_FRAME, "size": "native"},
          "whole frame, size=auto": {"roi": WHOLE_FRAME, "size": "auto"}, "roi=auto": {"roi": "auto", "size": "native"},
          "roi=auto, size=auto": {"roi": "auto", "size": "auto"}}
 TILE = (200, 150)  # contact sheet tile, width x height (a sheet of about 2 MB)

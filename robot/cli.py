@@ -192,12 +192,11 @@ def bag(args) -> int:
 
 def _model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, help="ONNX model (default: CFFGN_MODEL, else the shipped model)")
-    parser.add_argument("--roi", help="x,y,w,h in pixels, or auto: around the objects found in the depth "
-                                      "(default: the centred 224 x 224 square)")
+    from service.client import ROI_HELP, SIZE_HELP
+
+    parser.add_argument("--roi", help=ROI_HELP)
     parser.add_argument("--top-k", type=int, default=1, help="grasps per frame, best first (default 1)")
-    parser.add_argument("--size", help="the ROI's longer side at the network, a multiple of 32, native (the "
-                                       "ROI's own resolution) or auto (by the intrinsics; with --roi auto, for "
-                                       "whole frames)")
+    parser.add_argument("--size", help=SIZE_HELP)
     parser.add_argument("--rotations", help="4: average the network over the ROI's four quarter turns, 1: one "
                                             "pass, auto (default): 4 for inputs up to 256 x 256 pixels")
 

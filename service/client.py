@@ -31,6 +31,11 @@ from service.schemas import BasePose, GraspResponse, GraspResult, parse_transfor
 
 API_KEY_HEADER = "X-API-Key"
 DEFAULT_TIMEOUT = 30.0
+# POST /grasp's roi and size, as the command-line clients (this one and `cffgn`) describe them
+ROI_HELP = ("x,y,w,h in pixels; auto: the square around the objects found in the depth; centre: the centred "
+            "224 x 224 square (default: auto with the intrinsics, centre without)")
+SIZE_HELP = ("the ROI's longer side at the network (a multiple of 32), native (the ROI's own resolution) or auto "
+             "(by the intrinsics; the default with roi=auto and the intrinsics, else 224)")
 PNG_FAST = (cv2.IMWRITE_PNG_COMPRESSION, 1)  # lossless either way; level 1 is several times quicker
 
 
@@ -326,10 +331,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("rgb", type=Path, help="PNG or JPEG colour image")
     parser.add_argument("depth", type=Path, help="16-bit PNG, float32 TIFF (metres) or .npy depth")
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="the service (default %(default)s)")
-    parser.add_argument("--roi", help="x,y,w,h in pixels, or auto: around the objects found in the depth "
-                                      "(default: the centred 224 x 224 square)")
-    parser.add_argument("--size", help="the ROI's longer side at the network (a multiple of 32), native (the "
-                                       "ROI's own resolution) or auto (needs the intrinsics)")
+    parser.add_argument("--roi", help=ROI_HELP)
+    parser.add_argument("--size", help=SIZE_HELP)
     parser.add_argument("--rotations", help="4: average the network over the ROI's four quarter turns, 1: one "
                                             "pass, auto (the service's default): 4 for inputs up to 256 x 256 pixels")
     parser.add_argument("--top-k", type=int, default=1, help="grasps to return (default 1)")

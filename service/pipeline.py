@@ -76,15 +76,17 @@ class CheckedPrediction:
 
 
 def network_size(options: GraspOptions, roi: Roi, depth: np.ndarray) -> int:
-    if options.size == "auto":
+    size = options.network_size
+    if size == "auto":
         return auto_size(roi, depth, options.fx, MAX_SIZE)
-    if options.size == "native":
+    if size == "native":
         return min(max(roi.w, roi.h), MAX_SIZE)
-    return options.size
+    return size
 
 
 def request_roi(options: GraspOptions, depth: np.ndarray) -> Roi:
-    """The ROI asked for; with roi=auto the box around the objects, or the whole image where none is found."""
+    """The ROI asked for; with roi=auto the box around the objects, or the whole image where none is found;
+    with roi=centre the centred square."""
     height, width = depth.shape
     if options.roi_is_auto:
         box = object_region(depth)

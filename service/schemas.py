@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from grasp.camera import check_rigid_transform
 from grasp.checks import Gripper
-from grasp.constants import DEFAULT_DEPTH_SCALE
+from grasp.constants import CROP_SIZE, DEFAULT_DEPTH_SCALE
 from grasp.imageio import RAW_DEPTH_ENCODINGS, RAW_RGB_ENCODINGS
 from grasp.rotations import ROTATION_CHOICES
 from service.settings import gripper_field
@@ -18,7 +18,8 @@ MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, 
 MAPS_CHOICES = get_args(MapsChoice)
 MAPS_ENCODING = MAPS_CHOICES[1]
 ROI_AUTO = "auto"  # the roi value that has the service find the objects in the depth (grasp.region)
-ROI_PATTERN = r"^\s*(auto|\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6})\s*$"
+ROI_CENTRE = "centre"  # the centred 224 x 224 square (the default without intrinsics)
+ROI_PATTERN = r"^\s*(auto|centre|\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6})\s*$"
 SizeChoice = Literal["auto", "native"]
 MAX_SIZE = 2048
 # Focal lengths in pixels: below this a pose (pixels * metres / fx) can overflow to infinity.
@@ -49,9 +50,13 @@ def is_auto_roi(value) -> bool:
     return isinstance(value, str) and value.strip() == ROI_AUTO
 
 
+def is_named_roi(value) -> bool:
+    return isinstance(value, str) and value.strip() in (ROI_AUTO, ROI_CENTRE)
+
+
 def parse_roi(value) -> tuple[int, int, int, int] | None:
-    """The box of an ``x,y,w,h`` roi; None for no roi and for ``auto`` (chosen per image)."""
-    if value is None or is_auto_roi(value):
+    """The box of an ``x,y,w,h`` roi; None for no roi, ``auto`` and ``centre`` (chosen per image)."""
+    if value is None or is_named_roi(value):
         return None
     numbers = _numbers(value, 4, "roi")
     if any(n != int(n) or n < 0 for n in numbers):
@@ -77,18 +82,19 @@ class GraspParameters(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     roi: str | None = Field(
-        None, pattern=ROI_PATTERN, examples=["208,128,224,224", ROI_AUTO],
-        description="x,y,w,h in pixels of the image as sent; default the centred 224 x 224 square. 'auto': the "
-                    "square around the objects standing on the support plane, found in the depth (objects "
-                    "touching the image's border are left out), or the whole image where none is found; "
-                    "for whole camera frames, with size=native. The response's roi says which was used.",
+        None, pattern=ROI_PATTERN, examples=["208,128,224,224", ROI_AUTO, ROI_CENTRE],
+        description="x,y,w,h in pixels of the image as sent. 'auto': the square around the objects standing on "
+                    "the support plane, found in the depth (objects touching the image's border are left out), or "
+                    "the whole image where none is found. 'centre': the centred 224 x 224 square. Default: 'auto' "
+                    "with the intrinsics (fx, fy, cx, cy), 'centre' without. The response's roi says which was used.",
     )
-    size: Annotated[int, Field(ge=32, le=MAX_SIZE, multiple_of=32)] | SizeChoice = Field(
-        224, examples=[224, "native", "auto"],
+    size: Annotated[int, Field(ge=32, le=MAX_SIZE, multiple_of=32)] | SizeChoice | None = Field(
+        None, examples=[CROP_SIZE, "native", "auto"],
         description="The ROI's longer side is scaled to this many pixels (aspect kept). 'native': the ROI at the "
                     "image's own resolution, not resized (scaled down only where its longer side exceeds the "
                     "largest size). 'auto' (needs the intrinsics): the size at which the ROI's median depth has "
-                    "the ~700 pixels per metre the network was trained at, a multiple of 32 within the limits.")
+                    "the ~700 pixels per metre the network was trained at, a multiple of 32 within the limits. "
+                    "Default: 'auto' where the roi is 'auto' and the intrinsics are given, else 224.")
     top_k: int = Field(1, ge=1, le=50, description="How many grasps to return at most, best first.")
     maps: MapsChoice = Field(
         MAPS_ENCODING, description="'none' to leave the maps out of the response.")
@@ -190,7 +196,15 @@ class GraspOptions(GraspParameters):
 
     @property
     def roi_is_auto(self) -> bool:
-        return is_auto_roi(self.roi)
+        """roi=auto, asked for or the default with the intrinsics (which give the objects' scale too)."""
+        return is_auto_roi(self.roi) if self.roi is not None else self.has_intrinsics
+
+    @property
+    def network_size(self) -> int | str:
+        """size, its default resolved: auto with the default or asked-for roi=auto and the intrinsics."""
+        if self.size is not None:
+            return self.size
+        return "auto" if self.roi_is_auto and self.has_intrinsics else CROP_SIZE
 
     @property
     def transform(self) -> np.ndarray | None:
@@ -216,7 +230,8 @@ class GraspJSONRequest(GraspOptions):
     roi: Annotated[str, Field(pattern=ROI_PATTERN)] | Annotated[list[Annotated[int, Field(ge=0)]],
                                                           Field(min_length=4, max_length=4)] | None = Field(
         None, examples=[[208, 128, 224, 224], ROI_AUTO],
-        description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent, or 'auto' (see the query parameter).")
+        description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent, 'auto' or 'centre' (see the query "
+                    "parameter).")
     camera_to_base: str | Annotated[list[float], Field(min_length=16, max_length=16)] | None = Field(
         None, description="16 numbers, the row-major 4 x 4 camera-to-robot-base transform.")
 

@@ -163,6 +163,26 @@ def test_scale_jitter_zooms_in_and_out_within_its_range():
         AugmentConfig(scale_jitter=1.0)
 
 
+def test_max_shift_moves_the_objects_off_the_centre_within_its_range():
+    fixed = dict(max_rotation_deg=0.0, crop_fraction=1.0, flip_probability=0.0)
+    moves = np.array([random_affine(np.random.default_rng(seed), (224, 224), AugmentConfig(max_shift=0.25, **fixed))[:, 2]
+                      for seed in range(300)])
+    assert np.abs(moves).max() <= 0.25 * 224 + 1e-9 and np.abs(moves).max(axis=0).min() > 0.9 * 0.25 * 224
+    assert (moves < 0).any(axis=0).all() and (moves > 0).any(axis=0).all()  # both ways on both axes
+    # Without it every draw repeats: a run that leaves it at 0 augments as before.
+    np.testing.assert_array_equal(random_affine(np.random.default_rng(3), (224, 224), AugmentConfig()),
+                                  random_affine(np.random.default_rng(3), (224, 224), AugmentConfig(max_shift=0.0)))
+    # The grasps move with the pixels (the object stays under them off the centre too).
+    rgb, depth, mask, grasps = _object_scene()
+    for seed in range(10):
+        affine = random_affine(np.random.default_rng(seed), (240, 320), AugmentConfig(max_shift=0.3))
+        _, _, out_grasps = warp_sample(rgb, depth, grasps, affine, (240, 320))
+        out_mask = cv2.warpAffine(mask, affine, (320, 240), flags=cv2.INTER_NEAREST)
+        assert all(out_mask[int(round(g.y)), int(round(g.x))] == 1 for g in out_grasps)
+    with pytest.raises(ValueError, match="max_shift"):
+        AugmentConfig(max_shift=0.6)
+
+
 def test_colour_dropout_greys_out_about_its_share_of_views_and_nothing_else():
     from grasp.inputs import make_input
 

@@ -12,6 +12,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from grasp.camera import CameraModel, Intrinsics
+from grasp.imageio import read_depth
+from grasp.region import object_region
 from robot import cli
 from service.app import create_app
 from service.settings import Settings
@@ -55,7 +57,11 @@ def test_predict_prints_what_post_grasp_answers(frame, capsys):
     assert served.status_code == 200, served.text
     assert offline["grasps"] and offline["maps"]["q"], "no grasp on a real frame"
     assert without_timing(offline) == without_timing(served.json())
-    assert offline["rotations"] == 4  # the default ROI, 224 x 224: rotations=auto turns it
+    box = object_region(read_depth(frame / "depth.tiff"))  # with a camera the default is roi=auto
+    assert box is not None and offline["roi"] == list(box), "the frame's objects were not found"
+    code, out, err = run(capsys, "predict", frame / "rgb.png", frame / "depth.tiff", "--json")
+    centred = json.loads(out)  # without one, the centred square, turned (rotations=auto)
+    assert code == 0 and centred["roi"] == [208, 128, 224, 224] and centred["rotations"] == 4, err
     code, out, err = run(capsys, "predict", frame / "rgb.png", frame / "depth.tiff", "--rotations", "1", "--json")
     assert code == 0 and json.loads(out)["rotations"] == 1, err
 

@@ -58,8 +58,8 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
     assert sound["roi=auto", True] >= sound["whole frame", True] and sound["roi=auto", False] >= 3, sound
     primesense = [v for _, v, _ in results["roi=auto", False] if v.by_mask]
     assert len(primesense) == 2 and all(v.on_object for v in primesense), primesense
-    # Posted as they are (the centred square), the single objects near the middle are found too.
-    posted = [v for _, v, _ in results["posted as it is", True] if v.by_mask]
+    # In the centred square, the single objects near the middle are found too.
+    posted = [v for _, v, _ in results["centred square", True] if v.by_mask]
     assert len(posted) == 2 and all(v.on_object for v in posted), posted
     # Where the judge's tests are the checks' own (frames without a mask), a sound top grasp with the
     # checks on is one that passed them: a frame with no passing candidate has none. (On a masked

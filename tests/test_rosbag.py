@@ -59,7 +59,7 @@ def test_bag_poses_are_those_of_cffgn_predict_on_the_same_frames(frames, storage
 
 
 def test_bag_takes_the_roi_and_size_of_cffgn_predict(frames, tmp_path, capsys):
-    options = ("--roi", "auto", "--size", "auto")
+    options = ("--roi", "centre", "--size", "native")  # not the default with the camera (auto, auto)
     write_bag(tmp_path / "in", frames[:1], StoragePlugin.SQLITE3)
     code = cli.main(["bag", str(tmp_path / "in"), str(tmp_path / "out"), "--color", "/camera/color/image_raw",
                      "--depth", "/camera/aligned_depth_to_color/image_raw", "--info", "/camera/color/camera_info",

@@ -226,6 +226,27 @@ def test_roi_auto_crops_to_the_objects_on_the_table(client):
     assert post(client, rgb, depth, roi="100,50,320,200", size="native").json()["size"] == 320
 
 
+def test_the_default_window_is_the_objects_with_a_camera_and_the_centre_without(client):
+    # An object off the image's centre: the centred square holds none of it.
+    rgb, depth = scene([(520, 360, 200)])
+    camera = dict(fx=600, fy=600, cx=320, cy=240)
+    found = post(client, rgb, depth, **camera, maps="none").json()
+    asked = post(client, rgb, depth, **camera, roi="auto", size="auto", maps="none").json()
+    assert found["roi"] == asked["roi"] and found["size"] == asked["size"]
+    assert found["grasps"] == asked["grasps"]
+    x, y, w, h = found["roi"]
+    assert x < 520 < x + w and y < 360 < y + h and x > 320   # around the object, not the image
+    assert [round(found["grasps"][0][k]) for k in ("x", "y")] == [520, 360]
+    # Without the camera, or with roi=centre: the centred 224 x 224 square at 224.
+    centred = [208, 128, 224, 224]
+    for params in ({}, {**camera, "roi": "centre"}, {"roi": " centre "}):
+        result = post(client, rgb, depth, **params, maps="none").json()
+        assert (result["roi"], result["size"]) == (centred, 224), params
+    # roi=auto without the camera keeps size 224; an explicit box with the camera too.
+    assert post(client, rgb, depth, roi="auto", maps="none").json()["size"] == 224
+    assert post(client, rgb, depth, **camera, roi="400,240,240,240", maps="none").json()["size"] == 224
+
+
 def test_roi_auto_falls_back_to_the_whole_image(client):
     rgb, depth = scene([])   # a bare table: nothing stands on it
     result = post(client, rgb, depth, roi="auto", size=320).json()

@@ -59,6 +59,7 @@ class TrainConfig:
     colour_dropout: float = 0.0  # augmentation: probability of a view with flat grey colour (depth only)
     random_window: float = 0.0  # augmentation: probability of a view anywhere in the image, not on the grasps
     colour_patches: float = 0.0  # augmentation: probability of flat-coloured shapes painted on the colour only
+    max_shift: float = 0.0  # augmentation: the objects moved off the view's centre by up to +- this of its side
     # New augmentation draws each epoch; false keeps each image's first draw for the whole run (how
     # the shipped model was trained, and measured no worse on real images: docs/training.md).
     augment_every_epoch: bool = True
@@ -77,7 +78,8 @@ class TrainConfig:
         """The augmentations beyond the paper's, as the datasets take them (ValueError if out of range)."""
         return AugmentConfig(max_rotation_deg=self.max_rotation_deg, depth_tilt_m=self.depth_tilt_m, colour_jitter=self.colour_jitter,
                              scale_jitter=self.scale_jitter, colour_dropout=self.colour_dropout,
-                             random_window=self.random_window, colour_patches=self.colour_patches)
+                             random_window=self.random_window, colour_patches=self.colour_patches,
+                             max_shift=self.max_shift)
 
 
 SPLITS = ("image", "object", "none")

@@ -50,6 +50,7 @@ class AugmentConfig:
     colour_dropout: float = 0.0     # probability that a view's colour is replaced by flat grey (depth only)
     random_window: float = 0.0      # probability that a view is a window anywhere in the image, not on the grasps
     colour_patches: float = 0.0     # probability that flat-coloured shapes are painted on a view's colour only
+    max_shift: float = 0.0          # the view's content moved by up to +- this share of its side, per axis
 
     def __post_init__(self) -> None:
         for item in dataclasses.fields(self):  # a TOML string or bool would pass the ranges below
@@ -74,6 +75,8 @@ class AugmentConfig:
             raise ValueError(f"random_window must be in [0, 1], got {self.random_window}")
         if not 0.0 <= self.colour_patches <= 1.0:
             raise ValueError(f"colour_patches must be in [0, 1], got {self.colour_patches}")
+        if not 0.0 <= self.max_shift <= 0.5:
+            raise ValueError(f"max_shift must be in [0, 0.5] of the view's side, got {self.max_shift}")
 
 
 def _homogeneous(affine) -> np.ndarray:
@@ -107,6 +110,9 @@ def random_affine(rng: np.random.Generator, out_shape: Sequence[int], config: Au
     parts = [rotation, zoom]
     if rng.random() < config.flip_probability:
         parts.append(np.array([[-1.0, 0.0, w - 1.0], [0.0, 1.0, 0.0]]))
+    if config.max_shift > 0:  # drawn last and only when asked, so the other draws repeat without it
+        move_x, move_y = rng.uniform(-config.max_shift, config.max_shift, size=2) * (w, h)
+        parts.append(np.array([[1.0, 0.0, move_x], [0.0, 1.0, move_y]]))
     return compose(*parts)
 
 
