@@ -135,6 +135,13 @@ def test_bad_recipes_are_clear_errors(tmp_path, capsys, members, epoch, message)
     assert message in capsys.readouterr().err and not (tmp_path / "soup.pt").exists()
 
 
+def test_a_recipe_whose_out_is_a_member_is_refused_before_any_training(tmp_path, capsys):
+    recipe = _recipe(tmp_path, '[[member]]\nname = "a"\n\n[[member]]\nname = "b"\n', 2)
+    assert main(["--recipe", str(recipe), "--out", str(tmp_path / "runs/b/epoch2")]) == 2
+    assert "is one of the members" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()  # nothing was trained
+
+
 def test_checkpoints_or_a_recipe_not_both(tmp_path, capsys):
     one, two = _member(tmp_path, "a", 0), _member(tmp_path, "b", 1)
     for argv in ([str(one), str(two), "--recipe", "r.toml"], []):

@@ -154,6 +154,12 @@ def training_log(recipe: dict, paths: list[Path]) -> list[dict]:
     return lines
 
 
+def refuse_out_among_members(out: str | Path, members) -> None:
+    """ValueError where the soup's checkpoint at stem ``out`` would overwrite one of ``members``."""
+    if checkpoint_paths(out)[0].resolve() in _weights_files(members):
+        raise ValueError(f"--out {out} is one of the members: the soup would overwrite it")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m training.soup", description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoints", nargs="*", help="checkpoints (.pt, .json or stem) fine-tuned from the same weights")
@@ -166,15 +172,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("give either CHECKPOINTs or --recipe FILE")
     try:
         recipe = read_recipe(args.recipe) if args.recipe else None
+        if recipe:  # before hours of training: a member's file is epochN.pt, never --out FOLDER's <arch>.pt
+            refuse_out_among_members(args.out, [member_checkpoint(recipe, m) for m in recipe["member"]])
         checkpoints = train_members(recipe, args.set) if recipe else args.checkpoints
         model, config = soup(checkpoints)
         if recipe:
             config["soup"]["recipe"] = args.recipe
             for entry, member in zip(config["soup"]["members"], recipe["member"]):
                 entry.update(name=member["name"], set=member.get("set", []))
-        target = checkpoint_paths(checkpoint_stem(args.out, config["arch"]))[0].resolve()
-        if target in _weights_files(checkpoints):  # --out FOLDER writes FOLDER/<arch>.pt
-            raise ValueError(f"--out {args.out} is one of the members: the soup would overwrite it")
+        refuse_out_among_members(checkpoint_stem(args.out, config["arch"]), checkpoints)  # --out FOLDER: FOLDER/<arch>.pt
         pt, _ = save_checkpoint(args.out, model, config)
         if recipe:
             log = pt.with_name(f"{pt.stem}-metrics.jsonl")
