@@ -28,12 +28,15 @@ def too_large(code: str, detail: str) -> ServiceError:
     return ServiceError(413, code, detail)
 
 
+PYDANTIC_VALUE_ERROR = "Value error, "  # what pydantic puts before a validator's ValueError message
+
+
 def validation_message(errors, empty_location: str = "") -> str:
     """Pydantic's errors as one line, ``location: message; ...`` (FastAPI's "query"/"body" prefixes
     left out); an error without a location is put at ``empty_location`` where one is given."""
     parts = []
     for error in errors:
         location = ".".join(str(p) for p in error.get("loc", ()) if p not in ("query", "body")) or empty_location
-        message = error.get("msg", "invalid")
+        message = error.get("msg", "invalid").removeprefix(PYDANTIC_VALUE_ERROR)  # our validators' own words
         parts.append(f"{location}: {message}" if location else message)
     return "; ".join(parts)

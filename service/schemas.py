@@ -1,6 +1,7 @@
 """Request and response models of the HTTP API (they also write the OpenAPI spec)."""
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from typing import Annotated, Literal, get_args
 
@@ -20,6 +21,8 @@ MAPS_ENCODING = MAPS_CHOICES[1]
 ROI_AUTO = "auto"  # the roi value that has the service find the objects in the depth (grasp.region)
 ROI_CENTRE = "centre"  # the centred 224 x 224 square (the default without intrinsics)
 ROI_PATTERN = r"^\s*(auto|centre|\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6})\s*$"
+# The pattern is for the spec's readers; parse_roi checks it and says in words what it accepts.
+RoiString = Annotated[str, Field(json_schema_extra={"pattern": ROI_PATTERN})]
 SizeChoice = Literal["auto", "native"]
 MAX_SIZE = 2048
 # Focal lengths in pixels: below this a pose (pixels * metres / fx) can overflow to infinity.
@@ -58,6 +61,8 @@ def parse_roi(value) -> tuple[int, int, int, int] | None:
     """The box of an ``x,y,w,h`` roi; None for no roi, ``auto`` and ``centre`` (chosen per image)."""
     if value is None or is_named_roi(value):
         return None
+    if isinstance(value, str) and not re.fullmatch(ROI_PATTERN, value):  # say what is accepted, not the regex
+        raise ValueError(f"roi must be x,y,w,h in pixels, {ROI_AUTO} or {ROI_CENTRE}, got {value!r}")
     numbers = _numbers(value, 4, "roi")
     if any(n != int(n) or n < 0 for n in numbers):
         raise ValueError(f"roi must be 4 non-negative integers x,y,w,h, got {numbers}")
@@ -81,8 +86,8 @@ class GraspParameters(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    roi: str | None = Field(
-        None, pattern=ROI_PATTERN, examples=["208,128,224,224", ROI_AUTO, ROI_CENTRE],
+    roi: RoiString | None = Field(
+        None, examples=["208,128,224,224", ROI_AUTO, ROI_CENTRE],
         description="x,y,w,h in pixels of the image as sent. 'auto': the square around the objects standing on "
                     "the support plane, found in the depth (objects touching the image's border are left out), or "
                     "the whole image where none is found. 'centre': the centred 224 x 224 square. Default: 'auto' "
@@ -227,7 +232,7 @@ class GraspJSONRequest(GraspOptions):
                                  "pixels with rgb_encoding.")
     depth: str = Field(description="Base64 of the depth: 16-bit PNG, float32 TIFF (metres) or .npy, or of the raw "
                                    "pixels with depth_encoding.")
-    roi: Annotated[str, Field(pattern=ROI_PATTERN)] | Annotated[list[Annotated[int, Field(ge=0)]],
+    roi: RoiString | Annotated[list[Annotated[int, Field(ge=0)]],
                                                           Field(min_length=4, max_length=4)] | None = Field(
         None, examples=[[208, 128, 224, 224], ROI_AUTO],
         description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent, 'auto' or 'centre' (see the query "

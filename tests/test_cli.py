@@ -139,7 +139,7 @@ def test_text_output(frame, capsys):
     (["--fx", "600", "--fy", "600", "--cx", "1", "--cy", "1", "--camera-info", "x.yaml"], "either --camera-info or"),
     (["--camera-info", "missing.yaml"], "no such camera file: missing.yaml"),
     (["--top-k", "0"], "top_k: Input should be greater than or equal to 1"),
-    (["--roi", "1,2,3"], "roi: String should match pattern"),
+    (["--roi", "1,2,3"], "roi: roi must be x,y,w,h in pixels, auto or centre, got '1,2,3'"),
     (["--rotations", "2"], "rotations must be one of 1, 4 or auto, got 2"),
     (["--model", "missing.onnx"], "model file not found: missing.onnx"),
 ])

@@ -253,9 +253,11 @@ def test_roi_auto_falls_back_to_the_whole_image(client):
     assert result["roi"] == [0, 0, 640, 480] and result["size"] == 320
 
 
-@pytest.mark.parametrize("roi", ["automatic", "auto,1", "AUTO2", ""])
+@pytest.mark.parametrize("roi", ["automatic", "auto,1", "AUTO2", "", "centr", "1,2,3"])
 def test_bad_roi_values_are_a_clear_422(client, blocked_scene, roi):
-    assert_parameter_error(post(client, *blocked_scene, roi=roi), "roi")
+    response = post(client, *blocked_scene, roi=roi)
+    assert_parameter_error(response, f"roi must be x,y,w,h in pixels, auto or centre, got {roi!r}")
+    assert "Value error" not in response.json()["detail"] and "pattern" not in response.json()["detail"]
 
 
 def test_bad_size_names_are_a_clear_422(client, blocked_scene):
