@@ -131,3 +131,30 @@ def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least
                                  Gripper())
         correct += bool(result.grasps) and grasp_success(result.grasps[0][0], image.grasps)
     assert len(images) == 49 and correct >= at_least
+
+
+@pytest.mark.parametrize("factor, at_least", [(1.0, 13), (2.0, 10)])
+def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, at_least):
+    # What a robot gets posting its frames with the intrinsics and no ROI: the square around the
+    # objects found in the depth at the training pixels per metre (roi=auto&size=auto), checks on.
+    # Measured: 15 of 19 sound top grasps at the frames' own resolution and 15 as a camera of twice
+    # the resolution sees them; the old default (the centred 224 x 224 square) 12 and 4: the bounds
+    # sit between, so a default that fell back to the centred square fails here.
+    from bench.realcam import judge, read_frames, resampled
+    from grasp.checks import Gripper
+    from service.pipeline import predict_checked
+    from service.runner import GraspRunner
+    from service.schemas import GraspOptions
+
+    root = sample_data / "realcam"
+    if not root.is_dir():
+        pytest.skip(f"{root} is not there")
+    runner, gripper = GraspRunner(ONNX, threads=1), Gripper()
+    sound = 0
+    for frame in read_frames(root):
+        frame = frame if factor == 1.0 else resampled(frame, factor)
+        k = frame.intrinsics
+        result = predict_checked(runner, frame.rgb, frame.depth,
+                                 GraspOptions(maps="none", fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy), gripper)
+        sound += judge(result.grasps[0][0] if result.grasps else None, frame, gripper).sound
+    assert sound >= at_least
