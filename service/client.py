@@ -35,7 +35,7 @@ DEFAULT_TIMEOUT = 30.0
 ROI_HELP = ("x,y,w,h in pixels; auto: the square around the objects found in the depth; centre: the centred "
             "224 x 224 square (default: auto with the intrinsics, centre without)")
 SIZE_HELP = ("the ROI's longer side at the network (a multiple of 32), native (the ROI's own resolution) or auto "
-             "(by the intrinsics; the default with roi=auto and the intrinsics, else 224)")
+             "(by the intrinsics); default with roi=auto: auto given the intrinsics, else native; otherwise 224")
 PNG_FAST = (cv2.IMWRITE_PNG_COMPRESSION, 1)  # lossless either way; level 1 is several times quicker
 
 

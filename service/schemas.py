@@ -99,7 +99,7 @@ class GraspParameters(BaseModel):
                     "image's own resolution, not resized (scaled down only where its longer side exceeds the "
                     "largest size). 'auto' (needs the intrinsics): the size at which the ROI's median depth has "
                     "the ~700 pixels per metre the network was trained at, a multiple of 32 within the limits. "
-                    "Default: 'auto' where the roi is 'auto' and the intrinsics are given, else 224.")
+                    "Default: with roi=auto, 'auto' given the intrinsics and 'native' without; else 224.")
     top_k: int = Field(1, ge=1, le=50, description="How many grasps to return at most, best first.")
     maps: MapsChoice = Field(
         MAPS_ENCODING, description="'none' to leave the maps out of the response.")
@@ -206,10 +206,14 @@ class GraspOptions(GraspParameters):
 
     @property
     def network_size(self) -> int | str:
-        """size, its default resolved: auto with the default or asked-for roi=auto and the intrinsics."""
+        """size, its default resolved: with roi=auto (the default one or asked for) auto given the
+        intrinsics, else native (the box keeps the camera's scale: resized to 224, measured worse on
+        real frames and Cornell alike), and 224 for every other roi."""
         if self.size is not None:
             return self.size
-        return "auto" if self.roi_is_auto and self.has_intrinsics else CROP_SIZE
+        if self.roi_is_auto:
+            return "auto" if self.has_intrinsics else "native"
+        return CROP_SIZE
 
     @property
     def transform(self) -> np.ndarray | None:

@@ -242,8 +242,9 @@ def test_the_default_window_is_the_objects_with_a_camera_and_the_centre_without(
     for params in ({}, {**camera, "roi": "centre"}, {"roi": " centre "}):
         result = post(client, rgb, depth, **params, maps="none").json()
         assert (result["roi"], result["size"]) == (centred, 224), params
-    # roi=auto without the camera keeps size 224; an explicit box with the camera too.
-    assert post(client, rgb, depth, roi="auto", maps="none").json()["size"] == 224
+    # roi=auto without the camera: the box at its own resolution; an explicit box keeps 224, with the camera too.
+    native = post(client, rgb, depth, roi="auto", maps="none").json()
+    assert native["roi"] == found["roi"] and native["size"] == max(found["roi"][2:])
     assert post(client, rgb, depth, **camera, roi="400,240,240,240", maps="none").json()["size"] == 224
 
 
