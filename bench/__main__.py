@@ -21,7 +21,7 @@ from bench.machine import machine_info
 from bench.model_bench import ModelBenchConfig, run_model_bench
 from bench.models import ModelFile, cached_export, cffgn_model
 from bench.report import markdown, plot, targets, write_json
-from bench.scene import network_input, request_parts, synthetic_scene
+from bench.scene import camera_frame, network_input, request_parts, synthetic_scene
 from service.settings import REPO_ROOT
 
 RESULTS = REPO_ROOT / "bench" / "results"
@@ -106,7 +106,7 @@ def run(args) -> dict:
         from bench.pipeline_bench import run_pipeline_bench
 
         rgb, depth = synthetic_scene()
-        parts = request_parts(rgb, depth)
+        parts = request_parts(rgb, depth, camera_frame())
         report["scene"] = {"width": rgb.shape[1], "height": rgb.shape[0],
                            "bytes": {kind: [len(rgb_part), len(depth_part)] for kind, (rgb_part, depth_part, _) in
                                      parts.items()}}

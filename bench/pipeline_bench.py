@@ -2,8 +2,9 @@
 (PNG + 16-bit PNG depth, JPEG + 16-bit PNG depth, raw rgb8 + 16UC1 frames) through
 ``service.pipeline.handle_grasp`` (decode, preprocess, inference, postprocess as the pipeline
 itself times them), with and without the maps in the response and the depth checks, with the
-four test-time rotations (``rotations=4``), and with the ROI found around the objects
-(``roi=auto&size=native``)."""
+four test-time rotations (``rotations=4``), with the ROI found around the objects
+(``roi=auto&size=native``), and as a camera frame (z-depth) with its intrinsics at POST /grasp's
+defaults (``roi=auto&size=auto``, ``rotations=auto``)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -15,10 +16,11 @@ from service.schemas import MAPS_ENCODING, STAGES, GraspOptions
 from service.settings import Settings
 
 # (upload kind, maps, checks, rotations, roi) of each row: the PNG pair as before, then the faster
-# uploads; roi None is the default (the centred 224 x 224 square at size 224).
+# uploads; roi None is the default (without intrinsics the centred 224 x 224 square at size 224; the
+# last row, a z-depth frame with its intrinsics, gets roi=auto&size=auto and rotations=auto).
 ROWS = (("png+png16", "none", True, 1, None), ("png+png16", MAPS_ENCODING, True, 1, None),
         ("jpeg+png16", "none", True, 1, None), ("raw", "none", True, 1, None), ("raw", "none", False, 1, None),
-        ("raw", "none", True, 4, None), ("raw", "none", True, 1, "auto"))
+        ("raw", "none", True, 4, None), ("raw", "none", True, 1, "auto"), ("raw+camera", "none", True, "auto", None))
 
 
 def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], threads: int, runs: int,
@@ -33,15 +35,20 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
         where = {"roi": roi, "size": "native"} if roi else {}
         options = GraspOptions(maps=maps, checks=checks, rotations=rotations, **where, **params)
         stages: list[dict] = []
+        answers = []
 
         def once():
-            stages.append(handle_grasp(runner, rgb, depth, options, max_pixels).timing_ms.model_dump())
+            answers[:] = [handle_grasp(runner, rgb, depth, options, max_pixels)]
+            stages.append(answers[0].timing_ms.model_dump())
 
         wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks} rotations={rotations} "
                                               f"roi={roi or 'default'}")
         timed = stages[warmup:]
+        answer = answers[0]  # what ran: rotations=auto and the defaults resolved
         results.append({
-            "input": kind, "maps": maps, "checks": checks, "rotations": rotations, "roi": roi or "default",
+            "input": kind, "maps": maps, "checks": checks, "rotations": answer.rotations,
+            "roi": roi or ("auto (default with intrinsics)" if options.has_intrinsics else "default"),
+            "network_size": answer.size,
             "threads": threads,
             "wall": summarize(wall),
             "stages": {s: summarize([t[s] for t in timed]) for s in STAGES},

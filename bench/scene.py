@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from grasp.camera import Intrinsics
 from grasp.imageio import depth_units, encode_depth_png, encode_rgb
 from grasp.inputs import make_input
 from service.runner import Roi
@@ -25,24 +26,47 @@ SCENE_SEED, SCENE_INDEX = 7, 2
 JPEG_QUALITY = 95
 
 
-def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[np.ndarray, np.ndarray]:
-    """(rgb uint8 480 x 640 x 3, depth float32 metres with NaN holes) of one synthetic scene."""
+def _scene(seed: int, index: int):
     from training.synthetic import SceneConfig, generate_scene, scene_seed
 
-    scene = generate_scene(SceneConfig(style="cornell", objects_min=2, objects_max=3), scene_seed(seed, index))
+    return generate_scene(SceneConfig(style="cornell", objects_min=2, objects_max=3), scene_seed(seed, index))
+
+
+def synthetic_scene(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb uint8 480 x 640 x 3, depth float32 metres with NaN holes) of one synthetic scene, as
+    Cornell's files hold it (this one's depth is the distance from the camera)."""
+    scene = _scene(seed, index)
     return scene.rgb, scene.depth
 
 
-def request_parts(rgb: np.ndarray, depth: np.ndarray) -> dict[str, tuple[bytes, bytes, dict]]:
-    """The scene as each kind of POST /grasp upload the bench measures: (rgb part, depth part, the
-    parameters that describe them)."""
+def camera_frame(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
+    """The same scene as a robot's z-depth camera sends it: (rgb, z-depth in metres, the intrinsics)."""
+    scene = _scene(seed, index)
+    camera = scene.camera
+    z = scene.depth / camera.range_factor() if scene.depth_kind == "range" else scene.depth
+    return scene.rgb, z.astype(np.float32), Intrinsics(camera.fx, camera.fy, camera.cx, camera.cy)
+
+
+def _raw(rgb: np.ndarray, depth: np.ndarray) -> tuple[bytes, bytes, dict]:
     height, width = depth.shape
-    return {
+    return (np.ascontiguousarray(rgb).tobytes(), depth_units(depth).astype("<u2").tobytes(),
+            {"rgb_encoding": "rgb8", "depth_encoding": "16UC1", "width": width, "height": height})
+
+
+def request_parts(rgb: np.ndarray, depth: np.ndarray, frame=None) -> dict[str, tuple[bytes, bytes, dict]]:
+    """The scene as each kind of POST /grasp upload the bench measures: (rgb part, depth part, the
+    parameters that describe them); with ``frame`` (``camera_frame()``) also "raw+camera", that frame's
+    raw pixels with its intrinsics, which POST /grasp answers with roi=auto&size=auto by default."""
+    parts = {
         "png+png16": (encode_rgb(rgb), encode_depth_png(depth), {}),
         "jpeg+png16": (encode_rgb(rgb, ".jpg", (cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY)), encode_depth_png(depth), {}),
-        "raw": (np.ascontiguousarray(rgb).tobytes(), depth_units(depth).astype("<u2").tobytes(),
-                {"rgb_encoding": "rgb8", "depth_encoding": "16UC1", "width": width, "height": height}),
+        "raw": _raw(rgb, depth),
     }
+    if frame is not None:
+        frame_rgb, z, k = frame
+        rgb_part, depth_part, params = _raw(frame_rgb, z)
+        parts["raw+camera"] = (rgb_part, depth_part, {**params, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy})
+    return parts
 
 
 def network_input(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:

@@ -63,7 +63,10 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
     assert [(p["input"], p["maps"], p["checks"], p["rotations"], p["roi"]) for p in report["pipeline"]] == [
         ("png+png16", "none", True, 1, "default"), ("png+png16", "float16-base64", True, 1, "default"),
         ("jpeg+png16", "none", True, 1, "default"), ("raw", "none", True, 1, "default"),
-        ("raw", "none", False, 1, "default"), ("raw", "none", True, 4, "default"), ("raw", "none", True, 1, "auto")]
+        ("raw", "none", False, 1, "default"), ("raw", "none", True, 4, "default"), ("raw", "none", True, 1, "auto"),
+        ("raw+camera", "none", True, 4, "auto (default with intrinsics)")]  # the box turned: at most 256 px
+    camera = report["pipeline"][-1]
+    assert camera["network_size"] != 224 and camera["network_size"] % 32 == 0  # size=auto, not the default 224
     for row in report["pipeline"]:
         assert row["stages"]["total"]["median_ms"] >= row["stages"]["inference"]["median_ms"] > 0
     raw = {p["checks"]: p for p in report["pipeline"]
