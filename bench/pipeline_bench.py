@@ -35,16 +35,16 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
         where = {"roi": roi, "size": "native"} if roi else {}
         options = GraspOptions(maps=maps, checks=checks, rotations=rotations, **where, **params)
         stages: list[dict] = []
-        answers = []
+        last = {}  # the latest answer only (with the maps each holds four 224 x 224 float16 maps in base64)
 
         def once():
-            answers[:] = [handle_grasp(runner, rgb, depth, options, max_pixels)]
-            stages.append(answers[0].timing_ms.model_dump())
+            last["answer"] = handle_grasp(runner, rgb, depth, options, max_pixels)
+            stages.append(last["answer"].timing_ms.model_dump())
 
         wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks} rotations={rotations} "
                                               f"roi={roi or 'default'}")
         timed = stages[warmup:]
-        answer = answers[0]  # what ran: rotations=auto and the defaults resolved
+        answer = last["answer"]  # what ran: rotations=auto and the defaults resolved
         results.append({
             "input": kind, "maps": maps, "checks": checks, "rotations": answer.rotations,
             "roi": roi or ("auto (default with intrinsics)" if options.has_intrinsics else "default"),

@@ -191,9 +191,9 @@ def bag(args) -> int:
 
 
 def _model_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", type=Path, help="ONNX model (default: CFFGN_MODEL, else the shipped model)")
     from service.client import ROI_HELP, SIZE_HELP
 
+    parser.add_argument("--model", type=Path, help="ONNX model (default: CFFGN_MODEL, else the shipped model)")
     parser.add_argument("--roi", help=ROI_HELP)
     parser.add_argument("--top-k", type=int, default=1, help="grasps per frame, best first (default 1)")
     parser.add_argument("--size", help=SIZE_HELP)

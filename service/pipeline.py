@@ -76,7 +76,7 @@ class CheckedPrediction:
 
 
 def network_size(options: GraspOptions, roi: Roi, depth: np.ndarray) -> int:
-    size = options.network_size
+    size = options.size_choice
     if size == "auto":
         return auto_size(roi, depth, options.fx, MAX_SIZE)
     if size == "native":

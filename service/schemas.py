@@ -205,7 +205,7 @@ class GraspOptions(GraspParameters):
         return is_auto_roi(self.roi) if self.roi is not None else self.has_intrinsics
 
     @property
-    def network_size(self) -> int | str:
+    def size_choice(self) -> int | str:
         """size, its default resolved: with roi=auto (the default one or asked for) auto given the
         intrinsics, else native (the box keeps the camera's scale: resized to 224, measured worse on
         real frames and Cornell alike), and 224 for every other roi."""
