@@ -1,7 +1,8 @@
 """Physical checks of candidate grasps against the depth image and a gripper model (numpy + OpenCV).
 
 The support surface (the table) is a plane fitted robustly (RANSAC, then re-weighted least squares
-on its inliers) to a random subsample of the valid depth pixels of a region. For a pinhole camera a
+on its inliers) to a random subsample of the valid depth pixels of a region; where a parallel plane
+well above it is large enough too (a table top over the floor), that one. For a pinhole camera a
 plane ``n . X = 1`` has inverse depth *affine in the pixel coordinates*:
 ``1 / z = a u + b v + c`` with ``(a fx, b fy, a cx + b cy + c) = n``. The fit is done in that form,
 so it is the exact 3-D plane of the camera frame whether or not the intrinsics are known; with them,
@@ -15,8 +16,9 @@ Heights are measured along the optical axis, the direction the service's grasp a
 The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
 
 * ``support``: a support plane was found in the region;
-* ``on_object``: the centre stands at least ``OBJECT_MIN_HEIGHT`` above the support
-  (``None`` without a support plane);
+* ``on_object``: the centre stands at least ``OBJECT_MIN_HEIGHT`` above the support and neither
+  finger hangs beyond the support's edge (``EDGE_DROP`` below it: the centre is then the table's
+  own rim) (``None`` without a support plane);
 * ``opening``: the opening ``length * z / fx`` is in ``(0, max_opening]`` (``None`` without
   intrinsics: pixels cannot be turned into metres);
 * ``fingers_clear``: at both ends of the opening axis, over a finger footprint (``finger_thickness``
@@ -58,8 +60,12 @@ PLANE_TOLERANCE = 0.008      # metres of depth: an inlier of the support plane (
 PLANE_MIN_FRACTION = 0.15    # the plane must explain at least this share of the sampled pixels
 PLANE_MIN_POINTS = 30
 PLANE_SEED = 0               # fixed: the same image gives the same plane
+# A table top seen with the floor around it: graspable objects stand lower than this on their support.
+RAISED_MIN_RISE = 0.3        # metres along the optical axis
+RAISED_PARALLEL = 0.1        # the inverse-depth ratio of two parallel planes may spread this much (5-95 %)
 PLANE_CHUNK = 32             # hypotheses scored at once (a 32 x PLANE_POINTS temporary, 0.5 MB)
 OBJECT_MIN_HEIGHT = 0.005    # metres above the support for the centre to count as on an object
+EDGE_DROP = 0.03             # metres below the support: a finger there is beyond the support's edge
 TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
 FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
 BLOCKED_FRACTION = 0.1       # a footprint is blocked when more of its valid pixels than this stand too high
@@ -202,22 +208,9 @@ def _inlier_counts(models: np.ndarray, points: np.ndarray) -> np.ndarray:
                            for start in range(0, len(models), PLANE_CHUNK)])
 
 
-def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:
-    """The dominant plane of the valid depth inside ``bounds`` (x, y, w, h; default the whole image).
-
-    RANSAC on 3-point hypotheses keeps the one most pixels agree with (within ``PLANE_TOLERANCE``),
-    then two rounds of least squares on its inliers. ``None`` when too few valid pixels or no plane
-    explains ``PLANE_MIN_FRACTION`` of them: objects and clutter may cover a minority of the region,
-    not most of it. No BLAS/LAPACK: each worker thread that calls a matrix product gets its own
-    buffers, and the service's memory would grow with its threads; the hypotheses are scored
-    ``PLANE_CHUNK`` at a time by elementwise broadcasting instead.
-    """
-    d = np.asarray(depth)
-    if d.ndim != 2:
-        raise ValueError(f"depth must be a 2-D H x W array, got shape {d.shape}")
-    bounds = bounds or (0, 0, d.shape[1], d.shape[0])
-    rng = np.random.default_rng(PLANE_SEED)
-    points = _valid_samples(d, bounds, rng)
+def _ransac_plane(points: np.ndarray, rng) -> np.ndarray | None:
+    """The 3-point hypothesis most of ``points`` agree with, refined by two rounds of least squares
+    on its inliers; None where there is none."""
     if len(points) < PLANE_MIN_POINTS:
         return None
     models = _plane_through(points[rng.integers(0, len(points), size=(PLANE_ITERATIONS, 3))])
@@ -232,6 +225,61 @@ def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> Suppo
         model = _inverse_depth_fit(points[inliers])
         if model is None:
             return None
+    return model
+
+
+def _parallel(model: np.ndarray, other: np.ndarray, points: np.ndarray) -> bool:
+    """Whether two planes are parallel, from pixels alone: for planes ``n . X = d1`` and
+    ``n . X = d2`` the inverse depths keep the ratio ``d1 / d2`` at every pixel; a wall or a
+    slanted board makes it vary across the points."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = _inverse_depth(model, points) / _inverse_depth(other, points)
+    ratio = ratio[np.isfinite(ratio)]
+    if len(ratio) == 0:
+        return False
+    low, middle, high = np.percentile(ratio, [5, 50, 95])
+    return middle > 0 and (high - low) / middle <= RAISED_PARALLEL
+
+
+def _raised_plane(model: np.ndarray, points: np.ndarray, rng) -> np.ndarray | None:
+    """A plane parallel to ``model`` and at least ``RAISED_MIN_RISE`` in front of it that also
+    explains ``PLANE_MIN_FRACTION`` of the points: a table top over the floor it stands on."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rise = 1.0 / _inverse_depth(model, points) - points[:, 2]
+    rise = np.where(_inverse_depth(model, points) > 0, rise, np.inf)  # beyond the plane's horizon
+    high = points[rise >= RAISED_MIN_RISE]
+    if len(high) < PLANE_MIN_FRACTION * len(points):
+        return None
+    raised = _ransac_plane(high, rng)
+    if raised is None or _inliers(raised, points).mean() < PLANE_MIN_FRACTION:
+        return None
+    return raised if _parallel(raised, model, points[_inliers(raised, points)]) else None
+
+
+def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:
+    """The support plane of the valid depth inside ``bounds`` (x, y, w, h; default the whole image).
+
+    RANSAC on 3-point hypotheses keeps the one most pixels agree with (within ``PLANE_TOLERANCE``),
+    then two rounds of least squares on its inliers. ``None`` when too few valid pixels or no plane
+    explains ``PLANE_MIN_FRACTION`` of them: objects and clutter may cover a minority of the region,
+    not most of it. Where the frame shows the floor around a table, the floor can be the larger
+    plane; a parallel plane at least ``RAISED_MIN_RISE`` nearer the camera that is as large as a
+    support must be (the table top the objects stand on) is taken instead.
+    No BLAS/LAPACK: each worker thread that calls a matrix product gets its own
+    buffers, and the service's memory would grow with its threads; the hypotheses are scored
+    ``PLANE_CHUNK`` at a time by elementwise broadcasting instead.
+    """
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be a 2-D H x W array, got shape {d.shape}")
+    bounds = bounds or (0, 0, d.shape[1], d.shape[0])
+    rng = np.random.default_rng(PLANE_SEED)
+    points = _valid_samples(d, bounds, rng)
+    model = _ransac_plane(points, rng)
+    if model is None:
+        return None
+    raised = _raised_plane(model, points, rng)
+    model = model if raised is None else raised
     fraction = float(_inliers(model, points).mean())
     if fraction < PLANE_MIN_FRACTION:
         return None
@@ -328,6 +376,17 @@ def _finger_can_descend(depth: np.ndarray, rows, cols, top: float, gripper: Grip
     return float(blocked.mean()) <= BLOCKED_FRACTION
 
 
+def _beyond_support(depth: np.ndarray, rows, cols, plane: SupportPlane) -> bool:
+    """True when most of the footprint's valid pixels lie more than ``EDGE_DROP`` below the support:
+    the finger hangs over the support's edge (the floor or a wall behind a table), so what the
+    centre stands on is the support's own rim, not an object on it."""
+    z = depth[rows, cols].astype(np.float64)
+    valid = ~hole_mask(z)
+    if not valid.any():
+        return False
+    return float(np.median(plane.height(cols[valid], rows[valid], z[valid]))) < -EDGE_DROP
+
+
 def _inside(grasp: Grasp, fingers: Fingers, bounds: tuple[int, int, int, int]) -> bool:
     """The rectangle lengthened by both fingers (and as wide as the wider of jaw and finger) lies in
     ``bounds``, pixel edges included."""
@@ -351,15 +410,15 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
     in_image = _inside(grasp, fingers, bounds)
     if top is None:
         return GraspChecks(plane is not None, False, None if intrinsics is None else False, False, in_image)
-    on_object = None if plane is None else bool(plane.height(grasp.x, grasp.y, top) >= OBJECT_MIN_HEIGHT)
+    footprints = [_footprint_pixels(centre, grasp.angle, fingers.thickness, fingers.width, d.shape)
+                  for centre in fingers.centres]
+    on_object = None if plane is None else bool(
+        plane.height(grasp.x, grasp.y, top) >= OBJECT_MIN_HEIGHT
+        and not any(_beyond_support(d, *footprint, plane) for footprint in footprints))
     opening = None
     if intrinsics is not None:
         opening = bool(0 < grasp.length * top / intrinsics.fx <= gripper.max_opening)
-    clear = all(
-        _finger_can_descend(d, *_footprint_pixels(centre, grasp.angle, fingers.thickness, fingers.width, d.shape),
-                            top, gripper, plane)
-        for centre in fingers.centres
-    )
+    clear = all(_finger_can_descend(d, *footprint, top, gripper, plane) for footprint in footprints)
     return GraspChecks(plane is not None, on_object, opening, clear, in_image)
 
 

@@ -264,8 +264,9 @@ class GraspCheckResults(BaseModel):
     """true: passed; false: failed; null: not checked. Heights are along the optical axis, metres."""
 
     support: bool | None = Field(description="A support plane (the table) was fitted to the depth in the ROI.")
-    on_object: bool | None = Field(description="The centre stands at least 5 mm above the support "
-                                               "(null without a support plane).")
+    on_object: bool | None = Field(description="The centre stands at least 5 mm above the support, and no finger "
+                                               "hangs beyond the support's edge (more than 3 cm below it: the "
+                                               "centre is then the table's rim); null without a support plane.")
     opening: bool | None = Field(description="The opening in metres (length * z / fx) is within (0, "
                                              "gripper_max_opening]; null without the intrinsics.")
     fingers_clear: bool | None = Field(

@@ -88,6 +88,56 @@ def test_support_is_fitted_inside_the_bounds_only():
     assert right.depth_at(100, 240) == pytest.approx(0.8, abs=1e-3)
 
 
+TABLE_ROWS, TABLE_COLS = slice(120, 360), slice(140, 500)  # 28 % of the frame: the floor shows more
+
+
+def table_over_floor(tilt: float, table: np.ndarray | None = None) -> np.ndarray:
+    """The floor 1.6 m from the camera and, over 28 % of the frame, a table top parallel to it 0.8 m
+    nearer (or ``table``'s depth there), a 6 cm box on it at x 300-340, y 220-260."""
+    depth = table_depth(tilt, distance=1.6)
+    top = table_depth(tilt) if table is None else table
+    depth[TABLE_ROWS, TABLE_COLS] = top[TABLE_ROWS, TABLE_COLS]
+    add_box(depth, 300, 220, 340, 260, 0.06)
+    return depth
+
+
+def test_support_is_the_table_top_not_the_larger_floor_around_it(tilt):
+    depth = table_over_floor(tilt)
+    plane = fit_support(depth)
+    assert abs(plane.depth_at(200, 200) - table_depth(tilt)[200, 200]) < 0.005
+    assert plane.inlier_fraction == pytest.approx(0.28 - 1600 / 307200, abs=0.04)
+    z = float(depth[240, 320])
+    assert check_grasp(grasp_px(320, 240, 90, 56 * z / K.fx, z), depth, GRIPPER, plane, K).passed
+
+
+@pytest.mark.parametrize("raised", ["slanted board", "box top 10 cm up", "small table"])
+def test_a_nearer_plane_is_the_support_only_when_parallel_far_enough_up_and_large(raised):
+    """A board slanted against the floor, a box top too low to be a table, a table top too small
+    to be a support: the floor stays the support."""
+    if raised == "slanted board":
+        depth = table_over_floor(0.0, table=table_depth(40.0, distance=0.8))
+    elif raised == "box top 10 cm up":
+        depth = table_over_floor(0.0, table=table_depth(0.0, distance=1.5))
+    else:
+        depth = table_depth(0.0, distance=1.6)
+        depth[200:300, 250:450] = 0.8  # 6.5 % of the frame
+    plane = fit_support(depth)
+    assert plane.depth_at(20, 20) == pytest.approx(1.6, abs=0.005)
+
+
+def test_a_grasp_on_the_table_rim_is_not_on_an_object(tilt):
+    """A lip along the table's right edge stands above the table top, but a finger across it hangs
+    over the floor: the centre is the support's own rim."""
+    depth = table_over_floor(tilt)
+    add_box(depth, 490, TABLE_ROWS.start, TABLE_COLS.stop, TABLE_ROWS.stop, 0.012)
+    plane = fit_support(depth)
+    z = float(depth[240, 495])
+    rim = check_grasp(grasp_px(495, 240, 0, 30 * z / K.fx, z), depth, GRIPPER, plane, K)
+    assert rim.on_object is False and rim.fingers_clear and not rim.passed
+    along = check_grasp(grasp_px(495, 240, 90, 30 * z / K.fx, z), depth, GRIPPER, plane, K)
+    assert along.on_object  # both fingers on the lip's ends: above the table, not beyond it
+
+
 # ----------------------------------------------------------------- one grasp
 def boxes(tilt: float, neighbour_height: float = 0.08) -> np.ndarray:
     """A 6 cm tall box at x 300-340, y 220-260 (40 px, about 5 cm at 0.74 m) and a neighbour 10 px

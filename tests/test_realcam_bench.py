@@ -77,3 +77,20 @@ def test_checks_keep_the_cornell_top1_accuracy(sample_data, runner):
     assert sum(results[labelled, True]) >= 27 and sum(results[labelled, True]) >= sum(results[labelled, False]) - 2
     # The default centred square knows nothing of where the labels are: it scores less than their window.
     assert 20 <= sum(results[posted, True]) <= sum(results[labelled, True]), results
+
+
+def test_the_support_of_a_small_table_over_the_floor_is_its_top(sample_data):
+    """ucn-000005 shows a coffee table with the carpet all round it, which covers as many pixels as
+    the table top: the support must be the top the objects stand on, not the carpet."""
+    from grasp.checks import fit_support
+    from grasp.imageio import read_depth
+
+    path = sample_data / "realcam" / "ucn-000005" / "depth.tiff"
+    if not path.is_file():
+        pytest.skip(f"{path} is not there")
+    depth = read_depth(path)
+    plane = fit_support(depth)
+    for x, y in [(150, 200), (300, 300), (450, 380)]:   # bare table top
+        assert abs(plane.height(x, y, depth[y, x])) < 0.01
+    for x, y in [(50, 450), (600, 50)]:                 # the carpet beside and beyond the table
+        assert plane.height(x, y, depth[y, x]) < -0.3
