@@ -20,7 +20,8 @@ The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
   finger hangs beyond the support's edge (``EDGE_DROP`` below it: the centre is then the table's
   own rim) (``None`` without a support plane);
 * ``opening``: the opening ``length * z / fx`` is in ``(0, max_opening]`` (``None`` without
-  intrinsics: pixels cannot be turned into metres);
+  intrinsics: pixels cannot be turned into metres); ``rank_grasps`` first narrows wider grasps
+  to ``max_opening`` (``fitted_to_gripper``), so there it fails only where the centre has no depth;
 * ``fingers_clear``: at both ends of the opening axis, over a finger footprint (``finger_thickness``
   along the axis, ``finger_width`` across it), the surface is low enough for the fingertips to go
   down to ``finger_depth`` below the object's top at the centre (or to just above the support where
@@ -37,7 +38,7 @@ that need the object's top (on_object, opening, fingers_clear) fail.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -423,16 +424,37 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
 
 
 # ----------------------------------------------------------------- ranking
+def fitted_to_gripper(grasp: Grasp, depth, gripper: Gripper, intrinsics: Intrinsics | None) -> Grasp:
+    """``grasp`` narrowed to the gripper's ``max_opening`` where it opens wider (with intrinsics and
+    depth at its centre; else as it is), its jaw in proportion.
+
+    The network's openings run wide of the objects (about 1.2 x the labelled ones on Cornell), and
+    an opening the gripper lacks is no reason to drop a grasp: the gripper opens as far as it can
+    and the fingers test, at that opening, says whether the object fits between the fingers."""
+    if intrinsics is None:
+        return grasp
+    top = robust_depth(np.asarray(depth), grasp.x, grasp.y)
+    if top is None:
+        return grasp
+    opening = grasp.length * top / intrinsics.fx
+    if opening <= gripper.max_opening:
+        return grasp
+    factor = gripper.max_opening / opening * (1 - 1e-9)  # strictly inside: the opening check compares <=
+    return replace(grasp, length=grasp.length * factor, width=grasp.width * factor)
+
+
 def rank_grasps(grasps, depth, gripper: Gripper, intrinsics: Intrinsics | None = None,
                 bounds: tuple[int, int, int, int] | None = None,
                 plane: SupportPlane | None = None) -> list[CheckedGrasp]:
-    """``grasps`` re-ranked: those passing every check first, then the rest, each group by quality.
+    """``grasps`` fitted to the gripper (``fitted_to_gripper``) and re-ranked: those passing every
+    check first, then the rest, each group by quality.
 
     The support plane is fitted inside ``bounds`` unless one is given.
     """
     d = np.asarray(depth)
     if plane is None:
         plane = fit_support(d, bounds)
-    checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds)) for g in grasps]
+    fitted = [fitted_to_gripper(g, d, gripper, intrinsics) for g in grasps]
+    checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds)) for g in fitted]
     # Stable sort: equal qualities keep the network's order.
     return sorted(checked, key=lambda c: (not c.checks.passed, -c.grasp.quality))

@@ -268,7 +268,9 @@ class GraspCheckResults(BaseModel):
                                                "hangs beyond the support's edge (more than 3 cm below it: the "
                                                "centre is then the table's rim); null without a support plane.")
     opening: bool | None = Field(description="The opening in metres (length * z / fx) is within (0, "
-                                             "gripper_max_opening]; null without the intrinsics.")
+                                             "gripper_max_opening]; a prediction wider than that is narrowed to "
+                                             "it first (length and width in proportion), and fingers_clear says "
+                                             "whether the object fits; null without the intrinsics.")
     fingers_clear: bool | None = Field(
         description="At both finger positions the surface is low enough for the fingertips to reach "
                     "gripper_finger_depth below the object's top (or just above the support): no finger lands "

@@ -265,6 +265,22 @@ def test_rank_puts_passing_grasps_first_each_group_by_quality(box_scene):
     assert ranked[2].checks.fingers_clear is False and ranked[3].checks.on_object is False
 
 
+def test_rank_narrows_a_grasp_wider_than_the_gripper_and_the_fingers_decide(box_scene):
+    z = box_top(box_scene)
+    wide = grasp_px(320, 240, 90, 0.12, z)   # 12 cm across the 5 cm box, along the rows
+    [checked] = rank_grasps([wide], box_scene, GRIPPER, K)
+    assert checked.grasp.length * z / K.fx == pytest.approx(GRIPPER.max_opening, rel=1e-6)
+    assert checked.grasp.width / checked.grasp.length == pytest.approx(wide.width / wide.length)
+    assert (checked.grasp.x, checked.grasp.y, checked.grasp.angle) == (wide.x, wide.y, wide.angle)
+    assert checked.checks.passed
+    narrow_gripper = Gripper(max_opening=0.04)  # narrower than the box: the fingers land on it
+    [blocked] = rank_grasps([wide], box_scene, narrow_gripper, K)
+    assert blocked.checks.opening and blocked.checks.fingers_clear is False
+    fitting = grasp_px(320, 240, 90, 0.07, z)
+    assert rank_grasps([fitting], box_scene, GRIPPER, K)[0].grasp == fitting
+    assert rank_grasps([wide], box_scene, GRIPPER)[0].grasp == wide   # no intrinsics: no metres
+
+
 def test_hypotheses_scored_in_chunks_count_as_one_by_one():
     from grasp.checks import PLANE_CHUNK, _inlier_counts, _inliers
 

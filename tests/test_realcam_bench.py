@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import pytest
 
-from bench.realcam import CORNELL_WINDOWS, SAMPLE_ENV, VIEWS, main, read_frames, run_cornell, run_realcam, wilson_interval
+from bench.realcam import (CORNELL_WINDOWS, SAMPLE_ENV, VIEWS, frame_options, main, read_frames, run_cornell, run_realcam,
+                           wilson_interval)
 from grasp.checks import Gripper
+from service.pipeline import predict_checked
 from service.runner import GraspRunner
 from service.settings import DEFAULT_MODEL
 
@@ -64,9 +66,14 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
     # Where the judge's tests are the checks' own (frames without a mask), a sound top grasp with the
     # checks on is one that passed them: a frame with no passing candidate has none. (On a masked
     # frame the judge goes by the mask, so a grasp on the object that fails, say, in_image is sound.)
+    # The judge leaves out in_image, which is about the ROI rather than the scene: where an ROI ends
+    # inside the frame, a top grasp whose finger reaches past it may be sound with no candidate passing.
     for view in VIEWS:
-        for (_, verdict, _), count in zip(results[view, True], passing[view]):
-            assert count > 0 or not verdict.sound or verdict.by_mask
+        for frame, (_, verdict, _), count in zip(frames, results[view, True], passing[view]):
+            if count == 0 and verdict.sound and not verdict.by_mask:
+                result = predict_checked(runner, frame.rgb, frame.depth, frame_options(frame, view, True), Gripper())
+                failed = {name for name, ok in result.grasps[0][1].as_dict().items() if ok is False}
+                assert failed == {"in_image"}, (view, frame.name, failed)
 
 
 def test_checks_keep_the_cornell_top1_accuracy(sample_data, runner):

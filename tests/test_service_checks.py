@@ -104,9 +104,23 @@ def test_gripper_overrides_change_the_verdict(client):
     shallow = post(client, rgb, depth, roi=FULL, size=640, gripper_finger_depth=0.01, **intrinsics).json()
     assert shallow["grasps"][0]["checks"]["fingers_clear"] is True
     # The opening is 30 px at 0.75 m and fx 600: 3.75 cm.
-    assert default["checks"]["opening"] is True
-    small = post(client, rgb, depth, roi=FULL, size=640, gripper_max_opening=0.03, **intrinsics).json()
-    assert small["grasps"][0]["checks"]["opening"] is False
+    assert default["checks"]["opening"] is True and default["length"] == pytest.approx(30, abs=0.5)
+
+
+def test_a_grasp_wider_than_the_gripper_is_narrowed_and_the_fingers_decide(client):
+    """The 3.75 cm prediction on the 2.25 cm disc (18 px at 0.75 m): a 3 cm gripper closes it to 3 cm
+    and still clears the disc; a 1.5 cm one would put its fingers on it."""
+    rgb, depth = scene([(300, 240, 150)])
+    intrinsics = {"fx": 600, "fy": 600, "cx": 320, "cy": 240}
+    small = post(client, rgb, depth, roi=FULL, size=640, gripper_max_opening=0.03, **intrinsics).json()["grasps"][0]
+    assert small["length"] == pytest.approx(0.03 * 600 / DISC_TOP, rel=1e-6)
+    assert small["camera"]["opening"] == pytest.approx(0.03, rel=1e-6) and small["checked_ok"] is True
+    assert small["width"] == pytest.approx(small["length"] / 2, rel=1e-6)
+    tiny = post(client, rgb, depth, roi=FULL, size=640, gripper_max_opening=0.015, **intrinsics).json()["grasps"][0]
+    assert tiny["checks"]["opening"] is True and tiny["checks"]["fingers_clear"] is False
+    # Without intrinsics an opening cannot be compared with the gripper: the grasp stays as predicted.
+    pixels = post(client, rgb, depth, roi=FULL, size=640, gripper_max_opening=0.015).json()["grasps"][0]
+    assert pixels["length"] == pytest.approx(30, abs=0.5) and pixels["checks"]["opening"] is None
 
 
 @pytest.mark.parametrize("name", ["gripper_max_opening", "gripper_finger_width", "gripper_finger_depth"])
