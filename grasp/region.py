@@ -14,7 +14,8 @@ which are centred on the objects), so the service can crop to the objects first 
    clutter beyond the table run off it;
 4. take the box around the blobs kept, widened by ``REGION_MARGIN`` of its side (room for the
    fingers and the context the network sees in training), squared, at least ``REGION_MIN_SIDE``
-   pixels, and shifted to lie inside the frame.
+   pixels (or, given the focal length, a side in metres: the service asks for a training view's
+   side), and shifted to lie inside the frame.
 
 ``None`` where no plane or no blob is found (the caller then uses the whole frame). The plane is
 fitted in the form ``1 / z = a u + b v + c``, exact for z-depth cameras; on range images (Cornell's
@@ -47,8 +48,13 @@ def object_mask(depth: np.ndarray, plane: SupportPlane) -> np.ndarray:
     return cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, kernel)
 
 
-def object_region(depth) -> tuple[int, int, int, int] | None:
-    """``(x, y, w, h)`` around the objects standing on the support (see the module docstring), or None."""
+def object_region(depth, fx: float | None = None,
+                  min_side_m: float | None = None) -> tuple[int, int, int, int] | None:
+    """``(x, y, w, h)`` around the objects standing on the support (see the module docstring), or None.
+
+    With the focal length ``fx`` (pixels) and ``min_side_m`` the box is at least ``min_side_m`` across
+    at the median depth of the box around the objects, instead of ``REGION_MIN_SIDE`` pixels: the
+    same share of the table whatever the camera's resolution and distance."""
     d = np.asarray(depth, dtype=np.float32)
     if d.ndim != 2:
         raise ValueError(f"depth must be a 2-D H x W array, got shape {d.shape}")
@@ -69,9 +75,13 @@ def object_region(depth) -> tuple[int, int, int, int] | None:
     corners = np.array(boxes) / np.array([cols / width, rows / height] * 2)  # back to the image's pixels
     left, top = corners[:, :2].min(axis=0)
     right, bottom = corners[:, 2:].max(axis=0)
+    min_side = float(REGION_MIN_SIDE)
+    if fx is not None and min_side_m is not None:
+        around = d[int(top):int(np.ceil(bottom)), int(left):int(np.ceil(right))]
+        min_side = min_side_m * fx / float(np.median(around[~hole_mask(around)]))
     side = max(right - left, bottom - top) * (1 + REGION_MARGIN)
-    side_x = int(round(min(max(side, REGION_MIN_SIDE), width)))
-    side_y = int(round(min(max(side, REGION_MIN_SIDE), height)))
+    side_x = int(round(min(max(side, min_side), width)))
+    side_y = int(round(min(max(side, min_side), height)))
     x = int(np.clip(round((left + right - side_x) / 2), 0, width - side_x))
     y = int(np.clip(round((top + bottom - side_y) / 2), 0, height - side_y))
     return x, y, side_x, side_y

@@ -16,12 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
+from grasp.constants import CROP_SIZE
 from grasp.checks import CheckedGrasp, GraspChecks, Gripper, rank_grasps
 from grasp.rectangle import Grasp
 from grasp.region import object_region
 from service.errors import unprocessable
 from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decode_rgb
-from service.runner import GraspRunner, Prediction, Roi, auto_size, network_shape, padded
+from service.runner import (TRAINING_PIXELS_PER_METRE, GraspRunner, Prediction, Roi, auto_size, network_shape,
+                            padded)
 from service.schemas import (MAX_SIZE, BasePose, CameraPose, GraspCheckResults, GraspOptions, GraspResponse,
                              GraspResult, MapsResult, ModelSummary, Timing)
 
@@ -89,7 +91,10 @@ def request_roi(options: GraspOptions, depth: np.ndarray) -> Roi:
     with roi=centre the centred square."""
     height, width = depth.shape
     if options.roi_is_auto:
-        box = object_region(depth)
+        # With the intrinsics the box covers at least a training view's width of the table (224 px at
+        # 700 px/m: 0.32 m), the context the network was trained with around small objects.
+        box = object_region(depth, options.fx, CROP_SIZE / TRAINING_PIXELS_PER_METRE) if options.has_intrinsics \
+            else object_region(depth)
         return Roi(*box) if box is not None else Roi(0, 0, width, height)
     box = options.roi_box
     roi = Roi(*box) if box is not None else Roi.default(width, height)

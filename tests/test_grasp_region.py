@@ -2,6 +2,7 @@
 running off the frame left out, speckle and holes ignored."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -105,3 +106,14 @@ def test_a_large_frame_gives_the_same_box_scaled_and_little_memory():
     tracemalloc.stop()
     assert np.allclose(large, np.array(small) * 4, atol=6), (large, small)
     assert peak < 20e6, peak   # a VGA-sized working copy, not 16 x the frame (the frame alone is 19.7 MB)
+
+
+def test_with_the_focal_length_the_smallest_box_is_a_side_in_metres_at_any_resolution():
+    depth = table_depth()
+    add_box(depth, 310, 230, 330, 250, 0.04)   # 20 x 20 px, its top at 0.76 m
+    assert object_region(depth)[2] == REGION_MIN_SIDE
+    x, y, w, h = object_region(depth, fx=600.0, min_side_m=0.32)
+    assert w == h == round(0.32 * 600 / 0.76) and contains((x, y, w, h), 310, 230, 330, 250)
+    twice = cv2.resize(depth, (1280, 960), interpolation=cv2.INTER_NEAREST)  # a camera of twice the resolution
+    assert object_region(twice)[2] == REGION_MIN_SIDE   # in pixels: half the table it was
+    assert object_region(twice, fx=1200.0, min_side_m=0.32)[2] == round(0.32 * 1200 / 0.76)

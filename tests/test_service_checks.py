@@ -250,15 +250,19 @@ def test_the_default_window_is_the_objects_with_a_camera_and_the_centre_without(
     assert found["grasps"] == asked["grasps"]
     x, y, w, h = found["roi"]
     assert x < 520 < x + w and y < 360 < y + h and x > 320   # around the object, not the image
+    # At least a training view's side of the table (0.32 m) at the box's depth (the disc's top, 0.75 m).
+    assert w == h == round(0.32 * 600 / DISC_TOP)
     assert [round(found["grasps"][0][k]) for k in ("x", "y")] == [520, 360]
     # Without the camera, or with roi=centre: the centred 224 x 224 square at 224.
     centred = [208, 128, 224, 224]
     for params in ({}, {**camera, "roi": "centre"}, {"roi": " centre "}):
         result = post(client, rgb, depth, **params, maps="none").json()
         assert (result["roi"], result["size"]) == (centred, 224), params
-    # roi=auto without the camera: the box at its own resolution; an explicit box keeps 224, with the camera too.
+    # roi=auto without the camera: the box, at least 96 pixels, at its own resolution; an explicit box
+    # keeps 224, with the camera too.
     native = post(client, rgb, depth, roi="auto", maps="none").json()
-    assert native["roi"] == found["roi"] and native["size"] == max(found["roi"][2:])
+    nx, ny, nw, nh = native["roi"]
+    assert nw == nh == 96 and nx < 520 < nx + nw and ny < 360 < ny + nh and native["size"] == 96
     assert post(client, rgb, depth, **camera, roi="400,240,240,240", maps="none").json()["size"] == 224
 
 

@@ -133,13 +133,13 @@ def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least
     assert len(images) == 49 and correct >= at_least
 
 
-@pytest.mark.parametrize("factor, at_least", [(1.0, 13), (2.0, 10)])
+@pytest.mark.parametrize("factor, at_least", [(1.0, 15), (2.0, 14)])
 def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, at_least):
     # What a robot gets posting its frames with the intrinsics and no ROI: the square around the
     # objects found in the depth at the training pixels per metre (roi=auto&size=auto), checks on.
-    # Measured: 15 of 19 sound top grasps at the frames' own resolution and 13 as a camera of twice
-    # the resolution sees them; the old default (the centred 224 x 224 square) 15 and 4: the bound
-    # at twice the resolution fails a default that fell back to the centred square.
+    # Measured: 17 of 19 sound top grasps at the frames' own resolution and 17 as a camera of twice
+    # the resolution sees them; the old default (the centred 224 x 224 square) 15 and 4: the bound at
+    # twice the resolution fails a default that fell back to the centred square.
     from bench.realcam import judge, read_frames, resampled
     from grasp.checks import Gripper
     from service.pipeline import predict_checked
