@@ -245,16 +245,19 @@ def _parallel(model: np.ndarray, other: np.ndarray, points: np.ndarray) -> bool:
 def _raised_plane(model: np.ndarray, points: np.ndarray, rng) -> np.ndarray | None:
     """A plane parallel to ``model`` and at least ``RAISED_MIN_RISE`` in front of it that also
     explains ``PLANE_MIN_FRACTION`` of the points: a table top over the floor it stands on."""
+    inverse = _inverse_depth(model, points)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rise = 1.0 / _inverse_depth(model, points) - points[:, 2]
-    rise = np.where(_inverse_depth(model, points) > 0, rise, np.inf)  # beyond the plane's horizon
+        rise = np.where(inverse > 0, 1.0 / inverse - points[:, 2], np.inf)  # beyond the plane's horizon: in front
     high = points[rise >= RAISED_MIN_RISE]
     if len(high) < PLANE_MIN_FRACTION * len(points):
         return None
     raised = _ransac_plane(high, rng)
-    if raised is None or _inliers(raised, points).mean() < PLANE_MIN_FRACTION:
+    if raised is None:
         return None
-    return raised if _parallel(raised, model, points[_inliers(raised, points)]) else None
+    on_raised = _inliers(raised, points)
+    if on_raised.mean() < PLANE_MIN_FRACTION or not _parallel(raised, model, points[on_raised]):
+        return None
+    return raised
 
 
 def fit_support(depth, bounds: tuple[int, int, int, int] | None = None) -> SupportPlane | None:

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
-from grasp.constants import CROP_SIZE
 from grasp.checks import CheckedGrasp, GraspChecks, Gripper, rank_grasps
+from grasp.constants import CROP_SIZE
 from grasp.rectangle import Grasp
 from grasp.region import object_region
 from service.errors import unprocessable
@@ -93,8 +93,8 @@ def request_roi(options: GraspOptions, depth: np.ndarray) -> Roi:
     if options.roi_is_auto:
         # With the intrinsics the box covers at least a training view's width of the table (224 px at
         # 700 px/m: 0.32 m), the context the network was trained with around small objects.
-        box = object_region(depth, options.fx, CROP_SIZE / TRAINING_PIXELS_PER_METRE) if options.has_intrinsics \
-            else object_region(depth)
+        min_side_m = CROP_SIZE / TRAINING_PIXELS_PER_METRE if options.has_intrinsics else None
+        box = object_region(depth, options.fx, min_side_m)
         return Roi(*box) if box is not None else Roi(0, 0, width, height)
     box = options.roi_box
     roi = Roi(*box) if box is not None else Roi.default(width, height)
