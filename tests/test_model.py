@@ -113,6 +113,19 @@ def test_build_model_errors_name_the_choices():
         build_model("cffgn", pyramid_channels=(64,))
 
 
+def test_the_dscm_activation_comes_from_the_config_and_keeps_the_weights():
+    mish, silu = build_model("cffgn").eval(), build_model("cffgn", activation="silu").eval()
+    assert count_parameters(silu) == count_parameters(mish)
+    silu.load_state_dict(mish.state_dict())   # no weights of its own: a checkpoint carries over
+    assert not any(isinstance(m, torch.nn.SiLU) for m in mish.modules())
+    assert sum(isinstance(m, torch.nn.SiLU) for m in silu.modules()) == 10   # every DSCM's
+    x = torch.rand(1, 4, 224, 224)
+    with torch.no_grad():
+        assert not torch.allclose(mish(x)[0], silu(x)[0])   # q
+    with pytest.raises(ValueError, match="activation must be one of"):
+        build_model("cffgn", activation="gelu")
+
+
 def test_overrides_from_json_lists_rebuild_the_same_config():
     a = build_model("cffgn", decoder_channels=[32, 16], stem_channels=[16, 48])
     b = build_model("cffgn", decoder_channels=(32, 16), stem_channels=(16, 48))

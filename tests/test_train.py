@@ -187,6 +187,9 @@ def test_init_weights_starts_from_a_checkpoint_and_refuses_another_architecture(
     assert train_main(_overrides(scenes, fresh, "epochs=1", "lr=0", "weight_decay=0")) == 0
     other = torch.load(fresh / "last.pt", weights_only=True)
     assert not all(torch.equal(start[k], other[k]) for k in start)
+    # The activation has no weights: a fine-tune may swap it; any other architecture change is refused.
+    assert train_main(_overrides(scenes, tmp_path / "silu", "epochs=1", "model.activation=silu",
+                                 f"init_weights={first / 'best.pt'}")) == 0
     assert train_main(_overrides(scenes, tmp_path / "x", "epochs=1", "arch=ggcnn",
                                  f"init_weights={first / 'best.pt'}")) == 2
     assert "init_weights" in capsys.readouterr().err

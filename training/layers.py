@@ -58,6 +58,12 @@ class Mish(nn.Module):
         return x * n / (n + 2.0)
 
 
+# The DSCM's activation by name (ModelConfig.activation). Mish is the paper's; SiLU (x sigmoid(x)) is
+# its closest parameter-free neighbour that onnxruntime keeps in its blocked NCHWc layout (one fused
+# kernel), where Mish's exponential and division leave it (docs/benchmarks.md).
+ACTIVATIONS: dict[str, type[nn.Module]] = {"mish": Mish, "silu": nn.SiLU}
+
+
 class ConvBNAct(nn.Sequential):
     """Standard k x k convolution, BN, ReLU: the Baseline's plain convolution (Figure 11)."""
 
@@ -73,15 +79,17 @@ class ConvBNAct(nn.Sequential):
 
 class DSCM(nn.Sequential):
     """Depth-wise Separable Convolution Module (eqs. 8-10): depth-wise k x k convolution (one kernel per
-    channel, carrying the stride), point-wise 1 x 1 convolution across channels, BN, Mish."""
+    channel, carrying the stride), point-wise 1 x 1 convolution across channels, BN, Mish (or
+    ``activation``)."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1):
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
+                 activation: type[nn.Module] = Mish):
         super().__init__(
             nn.Conv2d(in_channels, in_channels, kernel_size, stride, (kernel_size - 1) // 2,
                       groups=in_channels, bias=False),
             nn.Conv2d(in_channels, out_channels, 1, bias=False),
             nn.BatchNorm2d(out_channels),
-            Mish(),
+            activation(),
         )
 
 

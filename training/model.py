@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import sys
 from collections.abc import Callable
@@ -22,6 +23,7 @@ from torch import nn
 from grasp.timing import median_ms
 from grasp.constants import CHANNELS, CROP_SIZE
 from training.layers import (
+    ACTIVATIONS,
     BiFPN,
     CBAM,
     DSCM,
@@ -58,6 +60,7 @@ class ModelConfig:
     head_kernel: int = 3
     cbam_reduction: int = 8
     dropout: float = 0.3
+    activation: str = "mish"   # the DSCM's (training.layers.ACTIVATIONS); parameter-free, so weights carry over
 
     def __post_init__(self):
         # JSON gives lists back: store tuples so that configs compare and hash alike.
@@ -73,6 +76,8 @@ class ModelConfig:
             raise ValueError("BiFPN needs at least two pyramid_channels (three levels with the 1/8 one)")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
 
     @classmethod
     def from_overrides(cls, **overrides) -> ModelConfig:
@@ -90,7 +95,7 @@ class GraspNet(nn.Module):
     def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()
         self.config = config
-        conv = DSCM if config.use_dscm else ConvBNAct
+        conv = functools.partial(DSCM, activation=ACTIVATIONS[config.activation]) if config.use_dscm else ConvBNAct
         c0, c1 = config.stem_channels
         k0, k1 = config.stem_kernels
         self.stem = nn.Sequential(

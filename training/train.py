@@ -146,13 +146,18 @@ def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
     }
 
 
+def _without_activation(overrides: dict) -> dict:
+    return {key: value for key, value in overrides.items() if key != "activation"}
+
+
 def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
     """A fresh model, or the weights of ``cfg.init_weights`` (fine-tuning) when its architecture matches."""
     model = build_model(cfg.arch, **cfg.model)
     if not cfg.init_weights:
         return model
     start, config = load_checkpoint(cfg.init_weights)
-    if config["arch"] != cfg.arch or config.get("model", {}) != cfg.model:
+    # The activation has no weights: a fine-tune may change it (the rest must match).
+    if config["arch"] != cfg.arch or _without_activation(config.get("model", {})) != _without_activation(cfg.model):
         raise ValueError(f"init_weights {cfg.init_weights} is a {config['arch']} {config.get('model', {})}, "
                          f"not the configured {cfg.arch} {cfg.model}")
     model.load_state_dict(start.state_dict())
