@@ -365,30 +365,32 @@ def _footprint_pixels(centre: tuple[float, float], angle: float, thickness: floa
     return rows[inside], cols[inside]
 
 
-def _finger_can_descend(depth: np.ndarray, rows, cols, top: float, gripper: Gripper,
-                        plane: SupportPlane | None) -> bool:
-    """True when at most ``BLOCKED_FRACTION`` of the footprint's valid pixels stand above the depth
-    the fingertip must reach: ``finger_depth`` below the top, or just above the support if that is higher."""
+def _valid_depths(depth: np.ndarray, rows, cols) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns and depths (float64) of the valid pixels among ``rows, cols``: a footprint read
+    once for every test of it."""
     z = depth[rows, cols].astype(np.float64)
     valid = ~hole_mask(z)
-    if not valid.any():
+    return rows[valid], cols[valid], z[valid]
+
+
+def _finger_can_descend(rows, cols, z, top: float, gripper: Gripper, plane: SupportPlane | None) -> bool:
+    """True when at most ``BLOCKED_FRACTION`` of the footprint's valid pixels (``_valid_depths``) stand
+    above the depth the fingertip must reach: ``finger_depth`` below the top, or just above the support
+    if that is higher. False without a valid pixel."""
+    if len(z) == 0:
         return False
-    target = np.full(int(valid.sum()), top + gripper.finger_depth)
+    target = np.full(len(z), top + gripper.finger_depth)
     if plane is not None:
-        target = np.minimum(target, plane.depth_at(cols[valid], rows[valid]) - TABLE_MARGIN)
-    blocked = z[valid] < target - FINGER_TOLERANCE
+        target = np.minimum(target, plane.depth_at(cols, rows) - TABLE_MARGIN)
+    blocked = z < target - FINGER_TOLERANCE
     return float(blocked.mean()) <= BLOCKED_FRACTION
 
 
-def _beyond_support(depth: np.ndarray, rows, cols, plane: SupportPlane) -> bool:
-    """True when most of the footprint's valid pixels lie more than ``EDGE_DROP`` below the support:
-    the finger hangs over the support's edge (the floor or a wall behind a table), so what the
-    centre stands on is the support's own rim, not an object on it."""
-    z = depth[rows, cols].astype(np.float64)
-    valid = ~hole_mask(z)
-    if not valid.any():
-        return False
-    return float(np.median(plane.height(cols[valid], rows[valid], z[valid]))) < -EDGE_DROP
+def _beyond_support(rows, cols, z, plane: SupportPlane) -> bool:
+    """True when most of the footprint's valid pixels (``_valid_depths``) lie more than ``EDGE_DROP``
+    below the support: the finger hangs over the support's edge (the floor or a wall behind a table),
+    so what the centre stands on is the support's own rim, not an object on it."""
+    return len(z) > 0 and float(np.median(plane.height(cols, rows, z))) < -EDGE_DROP
 
 
 def _inside(grasp: Grasp, fingers: Fingers, bounds: tuple[int, int, int, int]) -> bool:
@@ -414,15 +416,15 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
     in_image = _inside(grasp, fingers, bounds)
     if top is None:
         return GraspChecks(plane is not None, False, None if intrinsics is None else False, False, in_image)
-    footprints = [_footprint_pixels(centre, grasp.angle, fingers.thickness, fingers.width, d.shape)
+    footprints = [_valid_depths(d, *_footprint_pixels(centre, grasp.angle, fingers.thickness, fingers.width, d.shape))
                   for centre in fingers.centres]
     on_object = None if plane is None else bool(
         plane.height(grasp.x, grasp.y, top) >= OBJECT_MIN_HEIGHT
-        and not any(_beyond_support(d, *footprint, plane) for footprint in footprints))
+        and not any(_beyond_support(*footprint, plane) for footprint in footprints))
     opening = None
     if intrinsics is not None:
         opening = bool(0 < grasp.length * top / intrinsics.fx <= gripper.max_opening)
-    clear = all(_finger_can_descend(d, *footprint, top, gripper, plane) for footprint in footprints)
+    clear = all(_finger_can_descend(*footprint, top, gripper, plane) for footprint in footprints)
     return GraspChecks(plane is not None, on_object, opening, clear, in_image)
 
 
