@@ -121,6 +121,21 @@ def test_a_recipe_trains_its_missing_members_then_averages_them(tmp_path, capsys
     assert all(torch.equal(again[name], value) for name, value in mixed.state_dict().items())
 
 
+def test_a_recipe_from_a_soup_continues_its_log(tmp_path):
+    # How the shipped model is made: stage 3's members start from stage 2's soup, whose log lies
+    # beside it; the new soup's log carries the stages before and numbers its members after them.
+    first = _recipe(tmp_path, '[[member]]\nname = "a"\nepoch = 1\n\n[[member]]\nname = "b"\nepoch = 1\n')
+    assert main(["--recipe", str(first), "--out", str(tmp_path / "stage2")]) == 0
+    second = tmp_path / "stage3.toml"
+    second.write_text(first.read_text().replace(str(tmp_path / "runs"), str(tmp_path / "runs3"))
+                      .replace(f"init_weights={tmp_path / 'init.pt'}", f"init_weights={tmp_path / 'stage2.pt'}"))
+    assert main(["--recipe", str(second), "--out", str(tmp_path / "stage3")]) == 0
+    log = [json.loads(line) for line in (tmp_path / "stage3-metrics.jsonl").read_text().splitlines()]
+    assert [(r["stage"], r.get("member"), r["epoch"]) for r in log] == \
+        [(1, None, 1), (2, "a", 1), (2, "b", 1), (3, "a", 1), (3, "b", 1)]
+    assert load_checkpoint(tmp_path / "runs3/a/epoch1.pt")[1]["training"]["init_weights"] == str(tmp_path / "stage2.pt")
+
+
 @pytest.mark.parametrize("members, epoch, message", [
     ('[[member]]\nname = "only"\n', 2, "at least two [[member]] tables"),
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "a"\n', 2, "distinct names"),

@@ -137,8 +137,10 @@ def train_members(recipe: dict, overrides: list[str] = ()) -> list[Path]:
 
 
 def training_log(recipe: dict, paths: list[Path]) -> list[dict]:
-    """One line per epoch: the starting weights' run (stage 1) where its log is beside them, then
-    each member's epochs up to the one it gives (stage 2)."""
+    """One line per epoch: how the starting weights were made, then each member's epochs up to the
+    one it gives. The starting weights' log is a soup's (``STEM-metrics.jsonl`` beside ``STEM.pt``,
+    its stages as they are; the members are the stage after its last) or a run's (``metrics.jsonl``
+    in its folder: stage 1; the members are stage 2)."""
     def epochs(log: Path, last: int | None = None) -> list[dict]:
         rows = {}
         for line in log.read_text().splitlines() if log.is_file() else []:
@@ -147,9 +149,14 @@ def training_log(recipe: dict, paths: list[Path]) -> list[dict]:
         return [rows[e] for e in sorted(rows) if last is None or e <= last]
 
     init = read_checkpoint_config(paths[0]).get("training", {}).get("init_weights")
-    lines = [{"stage": 1, **row} for row in epochs(Path(init).parent / "metrics.jsonl")] if init else []
+    soup_log = Path(init).with_name(f"{Path(init).stem}-metrics.jsonl") if init else None
+    if soup_log and soup_log.is_file():
+        lines = [json.loads(line) for line in soup_log.read_text().splitlines()]
+    else:
+        lines = [{"stage": 1, **row} for row in epochs(Path(init).parent / "metrics.jsonl")] if init else []
+    stage = max((row["stage"] for row in lines), default=1) + 1
     for member, path in zip(recipe["member"], paths):
-        lines += [{"stage": 2, "member": member["name"], **row}
+        lines += [{"stage": stage, "member": member["name"], **row}
                   for row in epochs(path.parent / "metrics.jsonl", member_epoch(recipe, member))]
     return lines
 
