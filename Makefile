@@ -88,13 +88,16 @@ synthetic: $(DEV_STAMP)
 	$(BIN)/python -m training.synthetic --out data/synthetic --n $(SCENES) --seed $(SEED) \
 		--contact-sheet data/synthetic-sheet.png
 
-# Two stages: from scratch (runs/synthetic), then 13 fine-tunes of it with the depth tilt, the colour
-# cast and one variation each (runs/soup/NAME; training/configs/synthetic-soup.toml), averaged into
-# models/cffgn-synthetic.{pt,json} and -metrics.jsonl, then exported (models/README.md). Members already
-# trained are kept. SET overrides stage 1 only (stage 2 reads runs/synthetic/best.pt and data/synthetic).
+# Three stages: from scratch (runs/synthetic); 13 fine-tunes of it with the depth tilt, the colour cast
+# and one variation each (runs/soup/NAME; training/configs/synthetic-soup.toml), averaged into
+# runs/soup/mean; 4 fine-tunes of that with SiLU for Mish (runs/silu-soup/NAME;
+# training/configs/synthetic-silu-soup.toml), averaged into models/cffgn-synthetic.{pt,json} and
+# -metrics.jsonl; then exported (models/README.md). Members already trained are kept. SET overrides
+# stage 1 only (the later stages read runs/synthetic/best.pt, runs/soup/mean.pt and data/synthetic).
 train-shipped: $(DEV_STAMP)
 	$(BIN)/python -m training.train --config training/configs/synthetic.toml $(foreach s,$(SET),--set $(s))
-	$(BIN)/python -m training.soup --recipe training/configs/synthetic-soup.toml --out models/cffgn-synthetic
+	$(BIN)/python -m training.soup --recipe training/configs/synthetic-soup.toml --out runs/soup/mean
+	$(BIN)/python -m training.soup --recipe training/configs/synthetic-silu-soup.toml --out models/cffgn-synthetic
 	$(MAKE) export
 
 # The shipped model fine-tuned on your own labelled images (ROOT: a Cornell-format folder) for a few

@@ -36,8 +36,8 @@ def test_probe_rows_match_the_evaluation(tmp_path, capsys):
 
 
 def test_the_shipped_model_leans_on_colour_on_real_images(sample_data, capsys):
-    # The model card's diagnosis, measured on the 49 real development images: 77.6 % as is, 28.6 %
-    # without colour, 85.7 % without depth.
+    # The model card's diagnosis, measured on the 49 real development images: 79.6 % as is, 32.7 %
+    # without colour, 77.6 % without depth.
     dev = sample_data / "cornell-dev" / "01"
     if not dev.is_dir():
         pytest.skip(f"{dev} is not there")

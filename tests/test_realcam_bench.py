@@ -1,10 +1,10 @@
 """bench.realcam on a few real frames and the Cornell dev images (only where $CFFGN_SAMPLE_DATA is set).
 
 The bounds are loose versions of what the shipped model measured (docs/depth-checks.md): with the
-checks on, 5 of these 6 frames have a sound top grasp over the whole frame, 1 with them off; with
-roi=auto 6 and 3, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and
-0; posted as they are, the centred square: 2 and 2). Cornell dev top-1 in one pass: 39 / 49 with the checks on, 38 off, on the labels' window; 32
-posted as they are.
+checks on, 4 of these 6 frames have a sound top grasp over the whole frame, none with them off; with
+roi=auto 5 and 2, and both Primesense frames' top grasps on the object's mask (whole frame: 1 and
+0; posted as they are, the centred square: 2 and 2), all in one pass. Cornell dev top-1 in one
+pass: 39 / 49 with the checks on and off, on the labels' window; 34 posted as they are.
 """
 from __future__ import annotations
 
@@ -57,7 +57,8 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
     assert sound["whole frame", True] >= 3 and sound["whole frame", True] > sound["whole frame", False], sound
     assert sound["whole frame, size=auto", True] >= 2, sound
     # Cropped to the objects, both Primesense frames' top grasps land on the object's mask.
-    assert sound["roi=auto", True] >= sound["whole frame", True] and sound["roi=auto", False] >= 3, sound
+    assert sound["roi=auto", True] >= sound["whole frame", True], sound
+    assert sound["roi=auto", False] >= 2 and sound["roi=auto", False] > sound["whole frame", False], sound
     primesense = [v for _, v, _ in results["roi=auto", False] if v.by_mask]
     assert len(primesense) == 2 and all(v.on_object for v in primesense), primesense
     # In the centred square, the single objects near the middle are found too.

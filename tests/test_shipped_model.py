@@ -19,7 +19,9 @@ from tests.support.paths import REPO_ROOT
 
 ONNX = DEFAULT_MODEL
 CHECKPOINT = DEFAULT_MODEL.with_suffix(".pt")
-RECIPE = REPO_ROOT / "training" / "configs" / "synthetic-soup.toml"
+LOG = DEFAULT_MODEL.with_name(f"{DEFAULT_MODEL.stem}-metrics.jsonl")
+STAGE2 = REPO_ROOT / "training" / "configs" / "synthetic-soup.toml"
+RECIPE = REPO_ROOT / "training" / "configs" / "synthetic-silu-soup.toml"  # stage 3, the last
 
 
 @pytest.fixture(scope="module")
@@ -37,19 +39,28 @@ def test_checkpoint_is_cffgn_trained_on_synthetic_scenes_only(shipped):
 
 
 def test_checkpoint_is_the_soup_of_the_shipped_recipe(shipped):
-    # models/README.md says make train-shipped remakes it: the recipe must name exactly its members,
-    # and every member's training config must be one training accepts.
-    _, config = shipped
-    recipe = read_recipe(RECIPE)
+    # models/README.md says make train-shipped remakes it: the last recipe must name exactly its
+    # members, each a SiLU fine-tune of stage 2's soup, whose 13 members the training log lists, and
+    # every member's training config must be one training accepts.
+    model, config = shipped
+    recipe, stage2 = read_recipe(RECIPE), read_recipe(STAGE2)
     members = config["soup"]["members"]
     assert [(m["name"], m["set"]) for m in members] == [(m["name"], m.get("set", [])) for m in recipe["member"]]
     assert [m["path"] for m in members] == [str(member_checkpoint(recipe, m)) for m in recipe["member"]]
     assert all(len(m["weights_sha256"]) == 64 for m in members) and "warning" not in config["soup"]
+    assert config["model"] == {"activation": "silu"} and model.config.activation == "silu"
+    log = [json.loads(line) for line in LOG.read_text().splitlines()]
+    named = lambda stage: list(dict.fromkeys(r["member"] for r in log if r["stage"] == stage))
+    assert {r["stage"] for r in log} == {1, 2, 3}
+    assert named(2) == [m["name"] for m in stage2["member"]] and named(3) == [m["name"] for m in recipe["member"]]
     base = tomllib.loads((REPO_ROOT / recipe["base"]).read_text())
     assert base["init_weights"] == "runs/synthetic/best.pt" and base["depth_tilt_m"] == 0.8 and base["colour_jitter"] == 0.3
-    for member in recipe["member"]:  # the stage-1 weights are not in a clone: validated against an existing file
-        cfg = load_config(REPO_ROOT / recipe["base"], [*recipe["set"], *member.get("set", []), f"init_weights={CHECKPOINT}"])
-        assert cfg.depth_tilt_m == 0.8 and cfg.epochs == 6
+    assert "init_weights=runs/soup/mean.pt" in recipe["set"]
+    for stage, epochs in [(stage2, 6), (recipe, 3)]:  # the earlier weights are not in a clone: an existing file
+        for member in stage["member"]:
+            cfg = load_config(REPO_ROOT / stage["base"], [*stage["set"], *member.get("set", []), f"init_weights={CHECKPOINT}"])
+            assert cfg.depth_tilt_m == 0.8 and cfg.epochs == epochs
+            assert cfg.model.get("activation", "mish") == ("silu" if stage is recipe else "mish")
 
 
 def test_onnx_is_the_checkpoint(shipped):
@@ -86,10 +97,10 @@ def test_it_grasps_synthetic_scenes_it_never_saw(tmp_path, capsys):
 @pytest.mark.parametrize("rotations, at_least", [(1, 36), (4, 42)])
 def test_real_cornell_development_set(sample_data, capsys, rotations, at_least):
     # The 49 real images of 12 objects that chose the stage-2 recipe (never trained on). Measured:
-    # 38 of 49 (77.6 %); the model before the depth-tilt stage scored 32 of 49, and the bound
+    # 39 of 49 (79.6 %); the model before the depth-tilt stage scored 32 of 49, and the bound
     # sits between them, so a regression to it fails here. With the four quarter turns averaged
-    # (peaks ranked by Q x the turns' agreement on the angle): 46 of 49; the bound is above the
-    # plain 38, so turns that stopped helping fail here.
+    # (peaks ranked by Q x the turns' agreement on the angle): 44 of 49; the bound is above the
+    # plain 39, so turns that stopped helping fail here.
     dev = sample_data / "cornell-dev"
     if not dev.is_dir():
         pytest.skip(f"{dev} is not there")
@@ -107,10 +118,10 @@ def test_real_samples_are_scored(sample_data, capsys):
     assert result["n"] == 2 and result["trained_on"] == ["cornell:data/synthetic"]
 
 
-@pytest.mark.parametrize("rotations, at_least", [(1, 28), ("auto", 34)])
+@pytest.mark.parametrize("rotations, at_least", [(1, 28), ("auto", 36)])
 def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least):
     # What a client gets posting the 49 development images with no ROI: the centred 224 x 224
-    # square, checks on. Measured: 32 of 49 in one pass, 37 with the default rotations=auto (four
+    # square, checks on. Measured: 34 of 49 in one pass, 38 with the default rotations=auto (four
     # turns at this size); the bound on auto sits between them, so a default that stopped turning
     # such windows fails here.
     from grasp.checks import Gripper
@@ -137,7 +148,7 @@ def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least
 def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, at_least):
     # What a robot gets posting its frames with the intrinsics and no ROI: the square around the
     # objects found in the depth at the training pixels per metre (roi=auto&size=auto), checks on.
-    # Measured: 17 of 19 sound top grasps at the frames' own resolution and 17 as a camera of twice
+    # Measured: 16 of 19 sound top grasps at the frames' own resolution and 16 as a camera of twice
     # the resolution sees them; the old default (the centred 224 x 224 square) 15 and 4: the bound at
     # twice the resolution fails a default that fell back to the centred square.
     from bench.realcam import judge, read_frames, resampled

@@ -20,7 +20,7 @@ import os
 import random
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ from tqdm import tqdm
 from grasp.constants import CHANNELS, WIDTH_SCALE
 from grasp.inputs import NORMALISATION
 from grasp.maps import MAP_NAMES
-from training.checkpoint import load_checkpoint, save_checkpoint
+from training.checkpoint import load_checkpoint, read_checkpoint_config, save_checkpoint
 from training.config import TrainConfig, load_config
 from training.sources import build_split_datasets
 from training.model import build_model
@@ -150,6 +150,18 @@ def _without_activation(overrides: dict) -> dict:
     return {key: value for key, value in overrides.items() if key != "activation"}
 
 
+def _with_start_activation(cfg: TrainConfig) -> TrainConfig:
+    """A fine-tune keeps its starting weights' activation unless the config names one: weights
+    trained with SiLU (the shipped model's) would otherwise be fine-tuned as the default Mish."""
+    if not cfg.init_weights or "activation" in cfg.model:
+        return cfg
+    try:
+        activation = read_checkpoint_config(cfg.init_weights).get("model", {}).get("activation")
+    except FileNotFoundError:  # _initial_model says what is missing
+        return cfg
+    return replace(cfg, model={**cfg.model, "activation": activation}) if activation else cfg
+
+
 def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
     """A fresh model, or the weights of ``cfg.init_weights`` (fine-tuning) when its architecture matches."""
     model = build_model(cfg.arch, **cfg.model)
@@ -167,6 +179,7 @@ def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
 def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
     """Train one model into ``cfg.out_dir``; the summary (best validation accuracy and its epoch)."""
     rt = rt or init_runtime()
+    cfg = _with_start_activation(cfg)
     seed_everything(cfg.seed)
     out = Path(cfg.out_dir)
     if rt.main:
