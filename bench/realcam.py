@@ -27,8 +27,8 @@ of the labels);
 no intrinsics, so the checks are the pixel-space ones. A prediction succeeds when
 ``grasp.metric.grasp_success`` matches it to a labelled rectangle.
 
-Prints Markdown tables (fractions with 95 % Wilson intervals) and writes a contact sheet PNG of the
-frames with the top grasp drawn, checks off beside checks on.
+Prints Markdown tables (fractions with 95 % Wilson intervals) and, with ``--sheet FILE``, writes a
+contact sheet PNG of the frames with the top grasp drawn, checks off beside checks on.
 """
 from __future__ import annotations
 
@@ -248,8 +248,9 @@ def main(argv=None) -> int:
     parser.add_argument("--root", type=Path, help=f"realcam frames (default: ${SAMPLE_ENV}/{REALCAM_UNDER_SAMPLES})")
     parser.add_argument("--cornell", help=f"Cornell images with cpos rectangles ('' to skip; default: "
                                           f"${SAMPLE_ENV}/{CORNELL_UNDER_SAMPLES})")
-    parser.add_argument("--sheet", type=Path, default=Path("bench/results/realcam-sheet.png"),
-                        help="contact sheet PNG to write")
+    parser.add_argument("--sheet", type=Path, default=None,
+                        help="contact sheet PNG to write (the shipped model's: bench/results/realcam-sheet.png); "
+                             "none unless asked, so a trial model never overwrites the committed one")
     parser.add_argument("--sheet-view", choices=VIEWS, default="roi=auto, size=auto",
                         help="which view the sheet shows (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads (0 = one per core)")
@@ -282,9 +283,10 @@ def main(argv=None) -> int:
     print(f"## Real camera frames ({len(frames)}, {args.root}{f', resampled x {args.resample}' if args.resample != 1 else ''}), "
           f"model {args.model}, rotations {args.rotations}\n")
     print(realcam_table(realcam, passing))
-    args.sheet.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_view), cv2.COLOR_RGB2BGR))
-    print(f"\ncontact sheet: {args.sheet}")
+    if args.sheet:
+        args.sheet.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_view), cv2.COLOR_RGB2BGR))
+        print(f"\ncontact sheet: {args.sheet}")
     if args.cornell:
         print(f"\n## Cornell ({args.cornell}), top-1 rectangle metric\n")
         print(cornell_table(run_cornell(runner, Path(args.cornell), gripper, args.rotations)))

@@ -8,6 +8,7 @@ pass: 39 / 49 with the checks on and off, on the labels' window; 34 posted as th
 """
 from __future__ import annotations
 
+import cv2
 import pytest
 
 from bench.realcam import (CORNELL_WINDOWS, SAMPLE_ENV, VIEWS, frame_options, main, read_frames, run_cornell, run_realcam,
@@ -75,6 +76,20 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
                 result = predict_checked(runner, frame.rgb, frame.depth, frame_options(frame, view, True), Gripper())
                 failed = {name for name, ok in result.grasps[0][1].as_dict().items() if ok is False}
                 assert failed == {"in_image"}, (view, frame.name, failed)
+
+
+def test_the_contact_sheet_is_written_only_when_asked(sample_data, tmp_path, monkeypatch, capsys):
+    root = tmp_path / "frames"
+    root.mkdir()
+    for name in FRAMES[:2]:
+        (root / name).symlink_to(sample_data / "realcam" / name)
+    monkeypatch.chdir(tmp_path)  # the sheet's old default path was relative: nothing may appear here
+    assert main(["--root", str(root), "--cornell", ""]) == 0
+    assert not (tmp_path / "bench").exists() and "contact sheet" not in capsys.readouterr().out
+    sheet = tmp_path / "out" / "sheet.png"
+    assert main(["--root", str(root), "--cornell", "", "--sheet", str(sheet)]) == 0
+    image = cv2.imread(str(sheet))
+    assert image is not None and image.shape[0] > 0 and f"contact sheet: {sheet}" in capsys.readouterr().out
 
 
 def test_checks_keep_the_cornell_top1_accuracy(sample_data, runner):
