@@ -110,12 +110,16 @@ class Verdict:
     on_object: bool      # by the mask where there is one, else by the support plane
     by_mask: bool        # whether on_object came from the mask
     sound: bool
+    failed: tuple[str, ...] = ()   # what made it unsound: "no grasp", or the tests it failed
+
+    def why(self) -> str:
+        return "sound" if self.sound else f"not sound ({', '.join(self.failed)})"
 
 
 def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
     """Is the top grasp physically sound? (see the module docstring)"""
     if grasp is None:
-        return Verdict(False, frame.mask is not None, False)
+        return Verdict(False, frame.mask is not None, False, ("no grasp",))
     checks = check_grasp(grasp, frame.depth, gripper, fit_support(frame.depth), frame.intrinsics)
     if frame.mask is not None:
         r, c = int(round(grasp.y)), int(round(grasp.x))
@@ -123,8 +127,10 @@ def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
         on_object = bool(inside and frame.mask[r, c])
     else:
         on_object = checks.on_object is True
-    return Verdict(on_object, frame.mask is not None, on_object and checks.opening is True
-                   and checks.fingers_clear is True)
+    tests = {"on the mask" if frame.mask is not None else "on_object": on_object,
+             "opening": checks.opening is True, "fingers_clear": checks.fingers_clear is True}
+    failed = tuple(name for name, ok in tests.items() if not ok)
+    return Verdict(on_object, frame.mask is not None, not failed, failed)
 
 
 def frame_options(frame: Frame, view: str, checks: bool, rotations: int | str = 1) -> GraspOptions:
@@ -226,7 +232,7 @@ def _tile(frame: Frame, grasp: Grasp | None, verdict: Verdict, title: str) -> np
     colour = (60, 220, 60) if verdict.sound else (240, 60, 60)
     cv2.rectangle(tile, (0, 0), (TILE[0] - 1, TILE[1] - 1), colour, 3)
     for row, text in enumerate((frame.name.replace("single_object-", ""),
-                                f"{title}: {'sound' if verdict.sound else 'not sound'}")):
+                                f"{title}: {'sound' if verdict.sound else 'not sound'}", ", ".join(verdict.failed))):
         origin = (6, 14 + 13 * row)
         cv2.putText(tile, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.36, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(tile, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.36, (255, 255, 255), 1, cv2.LINE_AA)
@@ -283,6 +289,9 @@ def main(argv=None) -> int:
     print(f"## Real camera frames ({len(frames)}, {args.root}{f', resampled x {args.resample}' if args.resample != 1 else ''}), "
           f"model {args.model}, rotations {args.rotations}\n")
     print(realcam_table(realcam, passing))
+    unsound = [f"{frame.name}: {verdict.why()}" for frame, (_, verdict, _) in zip(frames, realcam[args.sheet_view, True])
+               if not verdict.sound]
+    print(f"\nNot sound with {args.sheet_view} and the checks on: {'; '.join(unsound) or 'none'}")
     if args.sheet:
         args.sheet.parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(args.sheet), cv2.cvtColor(contact_sheet(frames, realcam, args.sheet_view), cv2.COLOR_RGB2BGR))

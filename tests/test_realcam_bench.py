@@ -30,6 +30,28 @@ def test_wilson_interval_matches_the_textbook_values():
     assert wilson_interval(19, 19)[0] == pytest.approx(0.832, abs=1e-3)
 
 
+def test_the_judge_says_what_made_a_grasp_unsound():
+    # An 8 cm tall, 5 cm wide box on a table 0.8 m away, its mask given: across it the grasp is sound;
+    # on the bare table it is off the mask; too wide for the gripper it fails the opening; none at all.
+    import numpy as np
+    from bench.realcam import Frame, judge
+    from grasp.camera import Intrinsics
+    from grasp.rectangle import Grasp
+
+    depth = np.full((240, 320), 0.8, np.float32)
+    mask = np.zeros(depth.shape, bool)
+    mask[100:140, 140:180] = True
+    depth[mask] = 0.72
+    frame = Frame("box", np.zeros((*depth.shape, 3), np.uint8), depth, Intrinsics(600.0, 600.0, 160.0, 120.0), mask)
+    across = judge(Grasp(160, 120, 0.0, 70.0, 10.0, 0.9), frame, Gripper())  # 70 px at 0.72 m: 84 mm
+    assert across.sound and across.failed == () and across.why() == "sound"
+    off = judge(Grasp(60, 200, 0.0, 40.0, 10.0, 0.9), frame, Gripper())
+    assert not off.sound and "on the mask" in off.failed and off.why().startswith("not sound (on the mask")
+    wide = judge(Grasp(160, 120, 0.0, 150.0, 10.0, 0.9), frame, Gripper())  # 150 px at 0.72 m: 0.18 m
+    assert not wide.sound and "opening" in wide.failed and "on the mask" not in wide.failed
+    assert judge(None, frame, Gripper()).failed == ("no grasp",)
+
+
 def test_the_data_comes_from_the_arguments_or_the_sample_variable(monkeypatch, tmp_path, capsys):
     monkeypatch.delenv(SAMPLE_ENV, raising=False)
     with pytest.raises(SystemExit) as stopped:
@@ -85,7 +107,9 @@ def test_the_contact_sheet_is_written_only_when_asked(sample_data, tmp_path, mon
         (root / name).symlink_to(sample_data / "realcam" / name)
     monkeypatch.chdir(tmp_path)  # the sheet's old default path was relative: nothing may appear here
     assert main(["--root", str(root), "--cornell", ""]) == 0
-    assert not (tmp_path / "bench").exists() and "contact sheet" not in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert not (tmp_path / "bench").exists() and "contact sheet" not in out
+    assert "Not sound with roi=auto, size=auto and the checks on:" in out
     sheet = tmp_path / "out" / "sheet.png"
     assert main(["--root", str(root), "--cornell", "", "--sheet", str(sheet)]) == 0
     image = cv2.imread(str(sheet))
