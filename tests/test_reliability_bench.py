@@ -85,3 +85,20 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
     assert "### Targets" in result.stdout and "| cffgn | onnxruntime | 1 |" in result.stdout
     plot = cv2.imread(str(out.with_suffix(".png")))
     assert plot is not None and plot.shape[1] > 1000
+
+
+def test_interleaved_samples_alternate_the_models_round_by_round():
+    # A machine that slows down half way must slow every model alike: the calls alternate in
+    # rounds, each call gets its runs (a remainder spread over the first rounds), warm-ups apart.
+    from bench.model_bench import interleaved_samples
+
+    order = []
+    calls = [lambda: order.append("a"), lambda: order.append("b")]
+    samples = interleaved_samples(calls, runs=7, warmup=2, rounds=3)
+    assert [len(s) for s in samples] == [7, 7] and all(t >= 0 for s in samples for t in s)
+    assert order == ["a", "a", "b", "b"] + ["a"] * 3 + ["b"] * 3 + ["a"] * 2 + ["b"] * 2 + ["a"] * 2 + ["b"] * 2
+    assert [len(s) for s in interleaved_samples(calls, runs=2, warmup=0, rounds=10)] == [2, 2]  # rounds <= runs
+    # Settling: untimed calls at each round's start, for at least that long, not counted as runs.
+    order.clear()
+    samples = interleaved_samples(calls, runs=2, warmup=0, rounds=2, settle_s=0.01)
+    assert [len(s) for s in samples] == [2, 2] and order.count("a") > 2 and order.count("b") > 2
