@@ -89,8 +89,9 @@ def bench_onnx_models(models: list[ModelFile], threads: int, config: ModelBenchC
     """Each ONNX model's result at ``threads``: batch-1 latency (in interleaved rounds at one thread),
     then batch-8 throughput one model after another."""
     sessions = [_onnx_session(model, threads) for model in models]
+    names = [session.get_inputs()[0].name for session in sessions]
     one, many = _inputs(config)
-    calls = [partial(session.run, None, {session.get_inputs()[0].name: one}) for session in sessions]
+    calls = [partial(session.run, None, {name: one}) for session, name in zip(sessions, names)]
     # Interleaved at one thread only: with a thread pool, the session that ran last slows the next
     # one for a second or more (its workers spin; measured at two threads on two cores: cffgn 3.1 ms
     # alone, 4.8-5.4 ms right after GG-CNN), which would be the interleaving's own artefact.
@@ -98,9 +99,8 @@ def bench_onnx_models(models: list[ModelFile], threads: int, config: ModelBenchC
     singles = interleaved_samples(calls, config.runs, config.warmup, rounds, f"ort {threads}t b1",
                                   settle_s=config.settle_s)
     results = []
-    for model, session, single in zip(models, sessions, singles):
-        name = session.get_inputs()[0].name
-        batched = time_for(lambda: session.run(None, {name: many}), config.batch_seconds, 3,
+    for model, session, name, single in zip(models, sessions, names, singles):
+        batched = time_for(partial(session.run, None, {name: many}), config.batch_seconds, 3,
                            f"{model.arch} ort {threads}t b{config.batch}")
         results.append(_result(model.arch, ORT_RUNTIME, threads, single, batched, config.batch))
     return results

@@ -109,8 +109,11 @@ def read_frames(root: Path) -> list[Frame]:
 class Verdict:
     on_object: bool      # by the mask where there is one, else by the support plane
     by_mask: bool        # whether on_object came from the mask
-    sound: bool
-    failed: tuple[str, ...] = ()   # what made it unsound: "no grasp", or the tests it failed
+    failed: tuple[str, ...]   # what makes it unsound ("no grasp", or the tests it fails); empty: sound
+
+    @property
+    def sound(self) -> bool:
+        return not self.failed
 
     def why(self) -> str:
         return "sound" if self.sound else f"not sound ({', '.join(self.failed)})"
@@ -119,7 +122,7 @@ class Verdict:
 def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
     """Is the top grasp physically sound? (see the module docstring)"""
     if grasp is None:
-        return Verdict(False, frame.mask is not None, False, ("no grasp",))
+        return Verdict(False, frame.mask is not None, ("no grasp",))
     checks = check_grasp(grasp, frame.depth, gripper, fit_support(frame.depth), frame.intrinsics)
     if frame.mask is not None:
         r, c = int(round(grasp.y)), int(round(grasp.x))
@@ -130,7 +133,7 @@ def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
     tests = {"on the mask" if frame.mask is not None else "on_object": on_object,
              "opening": checks.opening is True, "fingers_clear": checks.fingers_clear is True}
     failed = tuple(name for name, ok in tests.items() if not ok)
-    return Verdict(on_object, frame.mask is not None, not failed, failed)
+    return Verdict(on_object, frame.mask is not None, failed)
 
 
 def frame_options(frame: Frame, view: str, checks: bool, rotations: int | str = 1) -> GraspOptions:
