@@ -1,4 +1,4 @@
-"""End to end over HTTP: the real server (``python -m service`` under Hypercorn, loopback) answering
+"""End to end over HTTP: the real server (``python -m service`` under Granian, loopback) answering
 POST /grasp with the 640 x 480 scene as PNG + 16-bit PNG (at concurrency 1, 4 and 16, with
 ``maps=none`` and with the maps), as raw frames (with and without the depth checks), as JPEG +
 16-bit PNG, and POST /v2/models/cffgn/infer with the network input as a binary tensor, each for a

@@ -119,7 +119,7 @@ def markdown(report: dict) -> str:
                   f"{report['pipeline'][0]['threads']} thread(s))", pipeline_table(report["pipeline"])]
     if report.get("http"):
         http = report["http"]
-        parts += [f"### HTTP end to end (Hypercorn on loopback, {http['threads']} onnxruntime thread(s), "
+        parts += [f"### HTTP end to end (Granian on loopback, {http['threads']} onnxruntime thread(s), "
                   f"{http['workers']} workers, {http['seconds_each']:g} s each; server RSS after: "
                   f"{http['server_rss_mib']:.0f} MiB)", http_table(http)]
     parts += ["### Targets (reported, not enforced)", targets_table(report["targets"])]

@@ -1,4 +1,4 @@
-"""The real service as a child process on loopback (``python -m service`` under Hypercorn), for the
+"""The real service as a child process on loopback (``python -m service`` under Granian), for the
 HTTP benchmark and the reliability tests: start, wait for /ready, read its memory, stop it."""
 from __future__ import annotations
 

@@ -1,38 +1,60 @@
-"""`python -m service`: serve the app with Hypercorn (settings from the environment, see service/settings.py).
+"""`python -m service`: serve the app with Granian (settings from the environment, see service/settings.py).
 
-Hypercorn rather than uvicorn because it bounds what a client can hold: uvicorn never times out a
-connection before its first request nor a request whose headers or body stop half way, Hypercorn
-closes an idle connection (headers included) after its keep-alive timeout and stops waiting for
-requests in flight after its graceful timeout on SIGTERM. A stalled body is the app's to time out
-(service/limits.py): Hypercorn's read timeout would also cut requests still being processed.
+Granian (an HTTP server in Rust, hyper's HTTP/1.1) because it bounds what clients can hold: a cap on
+open connections (more wait in the kernel's backlog until one closes), a timeout on a connection's
+request headers that also closes idle keep-alive connections, and a bounded wait for requests in
+flight on SIGTERM. uvicorn times out none of these before the first request, and Hypercorn has no
+connection cap. A stalled body is the app's to time out (service/limits.py). Embedded mode (the
+server in this process's event loop, handed the app object) so that the model is loaded once,
+before anything listens.
 """
 from __future__ import annotations
 
 import asyncio
 import ctypes
 import resource
+import signal
 import sys
 
-from hypercorn.asyncio import serve
-from hypercorn.config import Config
+from granian.constants import HTTPModes, Interfaces
+from granian.http import HTTP1Settings
+from granian.server.embed import Server
 
 from service.app import create_app
 from service.runner import GraspRunner
 from service.settings import Settings
 
 SHUTDOWN_MESSAGE = "cffgn service stopped"
+# Descriptors kept for what is not a connection (the listening socket, the model, logs, threads' eventfds).
+RESERVED_FILES = 64
 
 
-def server_config(settings: Settings) -> Config:
-    config = Config()
-    host = f"[{settings.host}]" if ":" in settings.host else settings.host  # an IPv6 address
-    config.bind = [f"{host}:{settings.port}"]
-    config.keep_alive_timeout = settings.keep_alive_timeout
-    config.graceful_timeout = settings.shutdown_timeout
-    config.accesslog = "-"
-    config.errorlog = "-"
-    config.include_server_header = False  # the server and its version tell a scanner nothing it needs
-    return config
+def connection_cap(settings: Settings) -> int:
+    """CFFGN_MAX_CONNECTIONS, lowered where the open-file limit would run out first: connections
+    past the cap wait to be accepted, where past the limit nothing would be accepted at all."""
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY:
+        return settings.max_connections
+    return max(1, min(settings.max_connections, soft - RESERVED_FILES))
+
+
+def grasp_server(app, settings: Settings) -> Server:
+    """The Granian server of ``app`` with the connection limits of ``settings`` (not yet started)."""
+    cap = connection_cap(settings)
+    if cap < settings.max_connections:
+        print(f"connections capped at {cap} by the open-file limit (CFFGN_MAX_CONNECTIONS={settings.max_connections})",
+              file=sys.stderr)
+    server = Server(
+        app, address=settings.host, port=settings.port, interface=Interfaces.ASGI, http=HTTPModes.http1,
+        websockets=False,
+        # Past the cap, connections wait in the kernel's backlog, unanswered, until one closes (the
+        # kernel shortens the backlog to net.core.somaxconn).
+        backlog=4096, backpressure=cap,
+        http1_settings=HTTP1Settings(header_read_timeout=round(settings.keep_alive_timeout * 1000)),
+        log_access=True)
+    # Not a keyword of the embedded server; its shutdown reads the attribute.
+    server.workers_kill_timeout = settings.shutdown_timeout
+    return server
 
 
 def _return_freed_memory() -> None:
@@ -52,7 +74,8 @@ def _raise_open_file_limit() -> None:
     """Every connection holds a file descriptor, and containers often start with a soft limit of
     1024 (hard limits are far higher): a client opening idle connections faster than the keep-alive
     timeout closes them would use those up, and then nothing is accepted, /health included. The soft
-    limit is raised to the hard one, as Go's runtime and nginx's worker_rlimit_nofile do."""
+    limit is raised to the hard one, as Go's runtime and nginx's worker_rlimit_nofile do, and the
+    connection cap stays below it (``connection_cap``)."""
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     ceiling = hard if hard != resource.RLIM_INFINITY else 1 << 20  # the kernel's default nr_open
     if soft != resource.RLIM_INFINITY and soft < ceiling:
@@ -62,15 +85,28 @@ def _raise_open_file_limit() -> None:
             pass
 
 
-def _ignore_cancelled(loop: asyncio.AbstractEventLoop, context: dict) -> None:
-    # Connections still open when the graceful timeout ends are cancelled: expected, not an error.
-    if not isinstance(context.get("exception"), asyncio.CancelledError):
+def _quiet_after_timeout(loop: asyncio.AbstractEventLoop, context: dict) -> None:
+    # Granian resolves a worker's shutdown future from its own thread once its connections have
+    # drained: after the shutdown timeout has cancelled the worker, that late call finds the future
+    # cancelled. Expected then, not an error.
+    if not isinstance(context.get("exception"), (asyncio.InvalidStateError, asyncio.CancelledError)):
         loop.default_exception_handler(context)
 
 
-async def _serve(app, config: Config) -> None:
-    asyncio.get_running_loop().set_exception_handler(_ignore_cancelled)
-    await serve(app, config)
+async def serve(server: Server) -> None:
+    """Until SIGTERM or SIGINT; then at most the shutdown timeout for requests in flight."""
+    loop = asyncio.get_running_loop()
+
+    def stop() -> None:
+        loop.set_exception_handler(_quiet_after_timeout)
+        server.stop()
+
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(signum, stop)
+    try:
+        await server.serve()
+    except TimeoutError:  # the embedded server's shutdown timeout: requests still in flight are dropped
+        print(f"stopped with requests still in flight after {server.workers_kill_timeout:g} s", file=sys.stderr)
 
 
 def main() -> int:
@@ -89,19 +125,18 @@ def main() -> int:
     except Exception as error:  # onnxruntime raises its own types for unreadable models
         print(f"error: cannot load the model {settings.model_path}: {error}".rstrip(), file=sys.stderr)
         return 2
-    config = server_config(settings)
-    # Bound here rather than by Hypercorn, which binds only after the lifespan has started and then
-    # buries a port already in use under the cancelled lifespan's tracebacks.
-    try:
-        sockets = config.create_sockets().insecure_sockets
-    except OSError as error:  # in use, not permitted, no such address
-        print(f"error: cannot listen on {config.bind[0]}: {error.strerror or error}", file=sys.stderr)
-        return 2
-    config.bind = [f"fd://{sock.detach()}" for sock in sockets]  # Hypercorn owns (and closes) them from here
     _return_freed_memory()
     _raise_open_file_limit()
+    server = grasp_server(create_app(settings, runner), settings)
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
-    asyncio.run(_serve(create_app(settings, runner), config))
+    try:
+        asyncio.run(serve(server))
+    except RuntimeError as error:  # Granian's socket errors: in use, not permitted, no such address
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        if "os error" not in reason:
+            raise
+        print(f"error: cannot listen on {settings.host}:{settings.port}: {reason}", file=sys.stderr)
+        return 2
     print(SHUTDOWN_MESSAGE, file=sys.stderr, flush=True)
     return 0
 

@@ -12,7 +12,8 @@ worker's decoded images), so peak memory stays within the budget; the next one i
 Retry-After, its body read and dropped first (inside the body limit and its timeout) because most
 clients cannot read an answer that comes while they are still sending.
 
-Security headers: no MIME sniffing, no framing, on every answer.
+Security headers: no MIME sniffing, no framing, on every answer; and a Server header that names the
+service rather than the HTTP server (a scanner learns nothing from it).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ import anyio
 
 RETRY_AFTER_SECONDS = 1
 SECURITY_HEADERS = [(b"x-content-type-options", b"nosniff"), (b"x-frame-options", b"DENY"),
-                    (b"content-security-policy", b"frame-ancestors 'none'")]
+                    (b"content-security-policy", b"frame-ancestors 'none'"), (b"server", b"cffgn")]
 
 
 def _error_body(code: str, detail: str) -> bytes:

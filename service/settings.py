@@ -3,8 +3,9 @@
 Variables: CFFGN_MODEL (ONNX file), CFFGN_THREADS (onnxruntime intra-op threads, 0 = one per core),
 CFFGN_WORKERS (requests decoded and run at once), CFFGN_QUEUE (requests admitted beyond those, waiting;
 more get 503), CFFGN_MAX_BODY_BYTES, CFFGN_MAX_PIXELS, CFFGN_API_KEY (unset: no key needed), HOST,
-PORT; the connection limits, in seconds: CFFGN_KEEP_ALIVE_TIMEOUT (idle connection, request headers
-included), CFFGN_READ_TIMEOUT (a stalled body), CFFGN_SHUTDOWN_TIMEOUT (SIGTERM to exit); the gripper
+PORT; the connection limits: CFFGN_MAX_CONNECTIONS (open at once; more wait to be accepted), and in
+seconds CFFGN_KEEP_ALIVE_TIMEOUT (idle connection, request headers included), CFFGN_READ_TIMEOUT (a
+stalled body), CFFGN_SHUTDOWN_TIMEOUT (SIGTERM to exit); the gripper
 the depth checks assume, in metres: CFFGN_GRIPPER_MAX_OPENING, CFFGN_GRIPPER_FINGER_WIDTH,
 CFFGN_GRIPPER_FINGER_THICKNESS, CFFGN_GRIPPER_FINGER_DEPTH (defaults and bounds:
 ``grasp.checks.GRIPPER_LIMITS``).
@@ -52,7 +53,8 @@ class Settings(BaseSettings):
     api_key: str | None = env("CFFGN_API_KEY", None)
     host: str = env("HOST", "127.0.0.1")
     port: int = env("PORT", 8000, ge=0, le=65535)
-    keep_alive_timeout: float = env("CFFGN_KEEP_ALIVE_TIMEOUT", 5.0, gt=0, le=3600)
+    max_connections: int = env("CFFGN_MAX_CONNECTIONS", 16384, ge=1, le=1 << 20)
+    keep_alive_timeout: float = env("CFFGN_KEEP_ALIVE_TIMEOUT", 5.0, ge=0.001, le=3600)
     read_timeout: float = env("CFFGN_READ_TIMEOUT", 20.0, gt=0, le=3600)
     shutdown_timeout: float = env("CFFGN_SHUTDOWN_TIMEOUT", 8.0, gt=0, le=3600)
     gripper_max_opening: float = gripper_field("max_opening", variable="CFFGN_GRIPPER_MAX_OPENING")

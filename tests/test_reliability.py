@@ -1,9 +1,10 @@
-"""The service as a LIVE Hypercorn process on loopback (``python -m service``): schemathesis against the
+"""The service as a LIVE Granian process on loopback (``python -m service``): schemathesis against the
 committed OpenAPI document, a corpus of bad and hostile inputs (each answered with its documented 4xx
 within 2 s, and a good request still served after each), bounded load (no error, bounded memory
 growth), peak memory at the defaults under the Kubernetes limit, connection abuse (idle, half-sent
-headers and bodies closed, admission refusals), headers and metrics labels, and faults (missing or
-corrupt model, SIGTERM under load or with a body that never ends).
+headers and bodies closed, connections past the cap kept waiting, admission refusals), headers and
+metrics labels, and faults (missing or corrupt model, SIGTERM under load or with a body that never
+ends).
 
 Short inside `make test`; `make reliability` (CFFGN_RELIABILITY=long) runs the load for 60 s and
 schemathesis with more examples. Load figures go to tests/artifacts/reliability-load.json.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import io
 import json
 import os
@@ -377,7 +379,7 @@ def test_answers_carry_the_security_headers_and_health_answers_head(server):
                      httpx.get(server.url + "/nowhere"), post_good(server.url)):
         assert response.headers["x-content-type-options"] == "nosniff", response.headers
         assert response.headers["x-frame-options"] == "DENY"
-        assert "server" not in response.headers
+        assert response.headers["server"] == "cffgn"  # the service, not the HTTP server and its version
     head = httpx.head(server.url + "/health")
     assert head.status_code == 200 and head.content == b""
 
@@ -445,13 +447,19 @@ HALF_BODY = (b"POST /grasp HTTP/1.1\r\nHost: x\r\nContent-Type: application/json
              b'{"rgb": "')
 
 
-@pytest.mark.parametrize("sent", [b"", HALF_HEADERS, HALF_BODY], ids=["idle", "half-sent headers", "half-sent body"])
+ONE_REQUEST = b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n"
+
+
+@pytest.mark.parametrize("sent", [b"", ONE_REQUEST, HALF_HEADERS, HALF_BODY],
+                         ids=["idle", "idle after a request", "half-sent headers", "half-sent body"])
 def test_idle_and_half_sent_connections_are_closed(strict_server, sent):
     connection = _connect(strict_server, sent)
     received, closed_after = _read_until_closed(connection)
     assert closed_after < CONNECTION_TIMEOUT + 2, f"closed after {closed_after:.1f} s"
     if sent == HALF_BODY:  # a request the app had started on is answered, with the usual JSON error
         assert received.startswith(b"HTTP/1.1 408") and b'"request_timeout"' in received, received[:300]
+    elif sent == ONE_REQUEST:  # answered, then closed as idle (keep-alive)
+        assert received.startswith(b"HTTP/1.1 200") and received.count(b"HTTP/1.1") == 1, received[:300]
     else:
         assert received == b"", received[:300]
     assert httpx.get(strict_server.url + "/health", timeout=5).status_code == 200
@@ -490,6 +498,39 @@ def test_idle_connections_beyond_a_low_inherited_file_limit_do_not_stop_health(m
                 connection.close()
     finally:
         server.stop()
+
+
+def _open_sockets(pid: int) -> int:
+    count = 0
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(FileNotFoundError):  # closed since the listing
+            count += os.readlink(fd).startswith("socket:")
+    return count
+
+
+def test_connections_beyond_the_cap_wait_and_hold_no_descriptor(model, tmp_path):
+    cap = 8
+    env = {"CFFGN_THREADS": "1", "CFFGN_MAX_CONNECTIONS": str(cap), "CFFGN_KEEP_ALIVE_TIMEOUT": "30"}
+    with ServerProcess(model.path, tmp_path / "server.log", env=env) as server:
+        time.sleep(0.3)  # the readiness probe's connection closed
+        at_rest = _open_sockets(server.pid)
+        held = [_connect(server) for _ in range(cap)]
+        waiting = [_connect(server, ONE_REQUEST) for _ in range(100)]
+        try:
+            time.sleep(1.0)
+            assert _open_sockets(server.pid) <= at_rest + cap  # the 100 are the kernel's, not the server's
+            waiting[0].settimeout(0.5)
+            with pytest.raises(TimeoutError):  # not served while the cap's connections are open
+                waiting[0].recv(1)
+            for connection in held:
+                connection.close()
+            for connection in waiting:
+                connection.settimeout(10)
+                assert connection.recv(65536).startswith(b"HTTP/1.1 200"), "a waiting request went unanswered"
+                connection.close()
+        finally:
+            for connection in held + waiting:
+                connection.close()
 
 
 def test_requests_beyond_the_admission_capacity_get_503_with_retry_after(strict_server):

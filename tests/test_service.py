@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import resource
 import struct
 import time
 import zlib
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from service.__main__ import RESERVED_FILES, connection_cap
 from service.app import create_app
 from service.runner import GraspRunner
 from service.settings import Settings
@@ -454,6 +456,19 @@ def test_settings_from_the_environment(tmp_path):
         Settings.from_env({"PORT": "eighty"})
     with pytest.raises(ValueError, match="CFFGN_THREADS"):
         Settings.from_env({"CFFGN_THREADS": "-2"})
+
+
+def test_the_connection_cap_stays_below_the_open_file_limit():
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (512, hard))
+    try:
+        assert connection_cap(Settings(max_connections=16384)) == 512 - RESERVED_FILES
+        assert connection_cap(Settings(max_connections=100)) == 100
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    assert Settings.from_env({"CFFGN_MAX_CONNECTIONS": "64"}).max_connections == 64
+    with pytest.raises(ValueError, match="CFFGN_MAX_CONNECTIONS"):
+        Settings.from_env({"CFFGN_MAX_CONNECTIONS": "0"})
 
 
 def test_maps_encoding_is_documented_little_endian_float16(client, scene):

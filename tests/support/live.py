@@ -1,4 +1,4 @@
-"""A live server for the tests: the app under Hypercorn in a thread, as `python -m service` serves it
+"""A live server for the tests: the app under Granian in a thread, as `python -m service` serves it
 (no tests here). Test modules import the fixtures they use."""
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import urllib.request
 
 import httpx
 import pytest
-from hypercorn.asyncio import serve
 
-from service.__main__ import server_config
+from bench.server import free_port
+from service.__main__ import grasp_server
 from service.app import create_app
 from service.settings import Settings
 from tests.support.service import controlled_model_path
@@ -37,7 +37,7 @@ def free_socket() -> socket.socket:
 
 @pytest.fixture(scope="module")
 def server(model_path):
-    """The app under Hypercorn (as ``python -m service`` serves it) in a thread; yields its base URL."""
+    """The app under Granian (as ``python -m service`` serves it) in a thread; yields its base URL."""
     settings = Settings(model_path=model_path, threads=1, workers=4, queue=28, max_body_bytes=BODY_LIMIT)
     with running_server(settings) as url:
         yield url
@@ -45,22 +45,18 @@ def server(model_path):
 
 @contextlib.contextmanager
 def running_server(settings: Settings):
-    """The app with ``settings`` served by Hypercorn in a thread; yields its base URL."""
-    sock = free_socket()
-    port = sock.getsockname()[1]
-    config = server_config(settings)
-    config.bind = [f"fd://{sock.detach()}"]  # Hypercorn owns (and closes) the socket from here
-    config.accesslog = None
-    stopping = threading.Event()
+    """The app with ``settings`` served by Granian in a thread; yields its base URL."""
+    settings = settings.model_copy(update={"host": "127.0.0.1", "port": free_port()})
+    server = grasp_server(create_app(settings), settings)
+    loops = []
 
-    async def until_stopped():
-        while not stopping.is_set():
-            await asyncio.sleep(0.05)
+    async def serve():
+        loops.append(asyncio.get_running_loop())
+        await server.serve()
 
-    thread = threading.Thread(target=lambda: asyncio.run(serve(create_app(settings), config,
-                                                               shutdown_trigger=until_stopped)), daemon=True)
+    thread = threading.Thread(target=lambda: asyncio.run(serve()), daemon=True)
     thread.start()
-    url = f"http://127.0.0.1:{port}"
+    url = f"http://127.0.0.1:{settings.port}"
     deadline = time.monotonic() + 30
     while True:
         try:
@@ -74,7 +70,7 @@ def running_server(settings: Settings):
     try:
         yield url
     finally:
-        stopping.set()
+        loops[0].call_soon_threadsafe(server.stop)
         thread.join(timeout=10)
 
 
