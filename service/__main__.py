@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import asyncio
 import ctypes
+import re
 import resource
 import signal
+import socket
 import sys
 
 from granian.constants import HTTPModes, Interfaces
@@ -25,6 +27,8 @@ from service.runner import GraspRunner
 from service.settings import Settings
 
 SHUTDOWN_MESSAGE = "cffgn service stopped"
+# How Granian words a failed bind: "Address already in use (os error 98)", then a backtrace.
+OS_ERROR = re.compile(r"(?P<reason>[^\n]+?) \(os error \d+\)")
 # Descriptors kept for what is not a connection (the listening socket, the model, logs, threads' eventfds).
 RESERVED_FILES = 64
 
@@ -55,6 +59,15 @@ def grasp_server(app, settings: Settings) -> Server:
     # Not a keyword of the embedded server; its shutdown reads the attribute.
     server.workers_kill_timeout = settings.shutdown_timeout
     return server
+
+
+def _check_address(settings: Settings) -> None:
+    """OSError where the address cannot be listened on: said in one line before Granian starts and
+    logs its own lines (a bind that fails later, in a race, still ends in one line: main)."""
+    family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Granian binds: TIME_WAIT is no conflict
+        probe.bind((settings.host, settings.port))
 
 
 def _return_freed_memory() -> None:
@@ -125,6 +138,11 @@ def main() -> int:
     except Exception as error:  # onnxruntime raises its own types for unreadable models
         print(f"error: cannot load the model {settings.model_path}: {error}".rstrip(), file=sys.stderr)
         return 2
+    try:
+        _check_address(settings)
+    except OSError as error:  # in use, not permitted, no such address
+        print(f"error: cannot listen on {settings.host}:{settings.port}: {error.strerror or error}", file=sys.stderr)
+        return 2
     _return_freed_memory()
     _raise_open_file_limit()
     server = grasp_server(create_app(settings, runner), settings)
@@ -132,10 +150,10 @@ def main() -> int:
     try:
         asyncio.run(serve(server))
     except RuntimeError as error:  # Granian's socket errors: in use, not permitted, no such address
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        if "os error" not in reason:
+        failure = OS_ERROR.match(str(error))
+        if failure is None:
             raise
-        print(f"error: cannot listen on {settings.host}:{settings.port}: {reason}", file=sys.stderr)
+        print(f"error: cannot listen on {settings.host}:{settings.port}: {failure['reason']}", file=sys.stderr)
         return 2
     print(SHUTDOWN_MESSAGE, file=sys.stderr, flush=True)
     return 0

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import base64
-import contextlib
 import io
 import json
 import os
@@ -33,6 +32,7 @@ import httpx
 import numpy as np
 import pytest
 
+from bench.connections import open_sockets
 from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, resident_kib
@@ -456,6 +456,7 @@ def test_idle_and_half_sent_connections_are_closed(strict_server, sent):
     connection = _connect(strict_server, sent)
     received, closed_after = _read_until_closed(connection)
     assert closed_after < CONNECTION_TIMEOUT + 2, f"closed after {closed_after:.1f} s"
+    print(f"closed after {closed_after:.2f} s, having sent {len(sent)} bytes")
     if sent == HALF_BODY:  # a request the app had started on is answered, with the usual JSON error
         assert received.startswith(b"HTTP/1.1 408") and b'"request_timeout"' in received, received[:300]
     elif sent == ONE_REQUEST:  # answered, then closed as idle (keep-alive)
@@ -500,25 +501,17 @@ def test_idle_connections_beyond_a_low_inherited_file_limit_do_not_stop_health(m
         server.stop()
 
 
-def _open_sockets(pid: int) -> int:
-    count = 0
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        with contextlib.suppress(FileNotFoundError):  # closed since the listing
-            count += os.readlink(fd).startswith("socket:")
-    return count
-
-
 def test_connections_beyond_the_cap_wait_and_hold_no_descriptor(model, tmp_path):
     cap = 8
     env = {"CFFGN_THREADS": "1", "CFFGN_MAX_CONNECTIONS": str(cap), "CFFGN_KEEP_ALIVE_TIMEOUT": "30"}
     with ServerProcess(model.path, tmp_path / "server.log", env=env) as server:
         time.sleep(0.3)  # the readiness probe's connection closed
-        at_rest = _open_sockets(server.pid)
+        at_rest = open_sockets(server.pid)
         held = [_connect(server) for _ in range(cap)]
         waiting = [_connect(server, ONE_REQUEST) for _ in range(100)]
         try:
             time.sleep(1.0)
-            assert _open_sockets(server.pid) <= at_rest + cap  # the 100 are the kernel's, not the server's
+            assert open_sockets(server.pid) <= at_rest + cap  # the 100 are the kernel's, not the server's
             waiting[0].settimeout(0.5)
             with pytest.raises(TimeoutError):  # not served while the cap's connections are open
                 waiting[0].recv(1)

@@ -3,6 +3,7 @@ changes), and the target arithmetic on hand-made numbers."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -102,3 +103,16 @@ def test_interleaved_samples_alternate_the_models_round_by_round():
     order.clear()
     samples = interleaved_samples(calls, runs=2, warmup=0, rounds=2, settle_s=0.01)
     assert [len(s) for s in samples] == [2, 2] and order.count("a") > 2 and order.count("b") > 2
+
+
+def test_the_connection_flood_reports_health_sockets_and_memory():
+    run = subprocess.run([sys.executable, "-m", "bench.connections", "40", "--keep-alive-timeout", "30"], cwd=REPO_ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    found = re.fullmatch(r"40 idle connections opened in [\d.]+ s \(0 not opened\); GET /health 200 after [\d.]+ s; "
+                         r"the server holds (\d+) sockets, \d+ -> \d+ MiB\n", run.stdout)
+    assert found, run.stdout
+    assert int(found[1]) >= 40  # all 40 held open (the keep-alive timeout is far off)
+    refused = subprocess.run([sys.executable, "-m", "bench.connections", "0"], cwd=REPO_ROOT, capture_output=True,
+                             text=True, timeout=60)
+    assert refused.returncode == 2 and "count must be at least 1" in refused.stderr

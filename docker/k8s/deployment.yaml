@@ -55,8 +55,9 @@ spec:
                   key: key
                   optional: true
           # Memory for the settings above (docs/service.md, "Memory"): about 130 MiB at rest, up to
-          # 560 MiB per worker (a 4096 x 4096 image at size 2048) and 90 MiB per admitted request
-          # (a 32 MB body): 130 + 2 x 560 + 6 x 90 = 1790 MiB at most. More workers or queue: raise it.
+          # 560 MiB per worker (a 4096 x 4096 image at size 2048), 90 MiB per admitted request
+          # (a 32 MB body) and 40 MiB for the default cap of 16384 idle connections:
+          # 130 + 2 x 560 + 6 x 90 + 40 = 1830 MiB at most. More workers or queue: raise it.
           resources:
             requests:
               cpu: "1"
