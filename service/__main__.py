@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import ctypes
+import logging
 import re
 import resource
 import signal
@@ -120,6 +121,9 @@ async def serve(server: Server) -> None:
         await server.serve()
     except TimeoutError:  # the embedded server's shutdown timeout: requests still in flight are dropped
         print(f"stopped with requests still in flight after {server.workers_kill_timeout:g} s", file=sys.stderr)
+        # Their tasks are cancelled next, as the event loop closes; Granian and Starlette would log
+        # each cancellation as an error with its traceback.
+        logging.disable(logging.CRITICAL)
 
 
 def main() -> int:

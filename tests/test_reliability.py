@@ -560,6 +560,7 @@ def test_sigterm_exits_in_time_while_a_body_never_ends(model, tmp_path):
         connection.close()
         assert exited_after < 10, f"exited {exited_after:.1f} s after SIGTERM"
         assert returncode == 0 and SHUTDOWN_MESSAGE in server.output(), server.output()[-2000:]
+        assert "Traceback" not in server.output(), server.output()[-2000:]  # the dropped request is no error
         print(f"exit {exited_after:.1f} s after SIGTERM with a body that never ends")
 
 
