@@ -32,6 +32,11 @@ SHUTDOWN_MESSAGE = "cffgn service stopped"
 OS_ERROR = re.compile(r"(?P<reason>[^\n]+?) \(os error \d+\)")
 # Descriptors kept for what is not a connection (the listening socket, the model, logs, threads' eventfds).
 RESERVED_FILES = 64
+# Each connection's read buffer at most (hyper's default is 408 KiB): it holds the request headers,
+# so it bounds what a connection whose headers never end can take, and the body's chunks, which
+# smaller buffers cut into more messages for the app (64 KiB cost a fifth of the raw-frame
+# throughput, 128 KiB nothing measurable).
+READ_BUFFER_BYTES = 128 * 1024
 
 
 def connection_cap(settings: Settings) -> int:
@@ -55,7 +60,8 @@ def grasp_server(app, settings: Settings) -> Server:
         # Past the cap, connections wait in the kernel's backlog, unanswered, until one closes (the
         # kernel shortens the backlog to net.core.somaxconn).
         backlog=4096, backpressure=cap,
-        http1_settings=HTTP1Settings(header_read_timeout=round(settings.keep_alive_timeout * 1000)),
+        http1_settings=HTTP1Settings(header_read_timeout=round(settings.keep_alive_timeout * 1000),
+                                     max_buffer_size=READ_BUFFER_BYTES),
         log_access=True)
     # Not a keyword of the embedded server; its shutdown reads the attribute.
     server.workers_kill_timeout = settings.shutdown_timeout

@@ -53,7 +53,7 @@ class Settings(BaseSettings):
     api_key: str | None = env("CFFGN_API_KEY", None)
     host: str = env("HOST", "127.0.0.1")
     port: int = env("PORT", 8000, ge=0, le=65535)
-    max_connections: int = env("CFFGN_MAX_CONNECTIONS", 16384, ge=1, le=1 << 20)
+    max_connections: int = env("CFFGN_MAX_CONNECTIONS", 4096, ge=1, le=1 << 20)
     keep_alive_timeout: float = env("CFFGN_KEEP_ALIVE_TIMEOUT", 5.0, ge=0.001, le=3600)
     read_timeout: float = env("CFFGN_READ_TIMEOUT", 20.0, gt=0, le=3600)
     shutdown_timeout: float = env("CFFGN_SHUTDOWN_TIMEOUT", 8.0, gt=0, le=3600)

@@ -37,7 +37,8 @@ from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, resident_kib
 from grasp.imageio import encode_image
-from service.__main__ import SHUTDOWN_MESSAGE
+from service.__main__ import READ_BUFFER_BYTES, SHUTDOWN_MESSAGE
+from service.settings import Settings
 from tests.support.paths import REPO_ROOT
 from tests.support.reliability import (artifacts_dir, jpeg_file, png_bytes, png_file, repeated_scans,
                                        service_model, tiff_declaring, tiff_with_a_second_size)
@@ -580,9 +581,24 @@ def _peak_resident_mib(pid: int) -> float:
     return int(status["VmHWM"].split()[0]) / 1024
 
 
+def _hold_unfinished_headers(server: ServerProcess, count: int) -> list[socket.socket]:
+    """``count`` connections, each with request headers just under the read buffer and never ended."""
+    head = b"GET /health HTTP/1.1\r\nHost: x\r\nX-Never-Ends: " + b"a" * (READ_BUFFER_BYTES - 8 * 1024)
+    held = []
+    for _ in range(count):
+        held.append(_connect(server))
+        held[-1].sendall(head)
+    return held
+
+
 def test_peak_memory_at_the_defaults_stays_under_the_kubernetes_limit(model, tmp_path):
     """The heaviest input inside the limits, on every worker and every queue place at once: images of
-    the pixel limit (4096 x 4096) at the largest network size, and JSON bodies near the body limit."""
+    the pixel limit (4096 x 4096) at the largest network size, and JSON bodies near the body limit,
+    while the connection cap's worth of connections each fill their read buffer with headers."""
+    connections = Settings.model_fields["max_connections"].default
+    _, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    room = hard if hard != resource.RLIM_INFINITY else 1 << 20
+    held_count = min(connections, room - 256)  # this process needs a descriptor for each too
     side = 4096
     rows, columns = np.mgrid[0:side, 0:side]
     colour = np.dstack([columns % 256, rows % 256, (rows + columns) % 256]).astype(np.uint8)
@@ -591,8 +607,13 @@ def test_peak_memory_at_the_defaults_stays_under_the_kubernetes_limit(model, tmp
     params = {"size": 2048, "roi": f"0,0,{side},{side}", "maps": "none"}
     noise = np.random.default_rng(6).integers(0, 256, (2400, 3200, 3), dtype=np.uint8)
     near_limit = json.dumps({"rgb": _b64(cv2.imencode(".png", noise)[1].tobytes()), "depth": _b64(GOOD_DEPTH)})
-    with ServerProcess(model.path, tmp_path / "server.log") as server:  # the defaults: 2 workers, 4 queued
+    # The defaults (2 workers, 4 queued, the cap) but a keep-alive timeout that lets the held headers
+    # last through the burst.
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    resource.setrlimit(resource.RLIMIT_NOFILE, (room, hard))
+    with ServerProcess(model.path, tmp_path / "server.log", env={"CFFGN_KEEP_ALIVE_TIMEOUT": "60"}) as server:
         assert 24e6 < len(near_limit) < 32 * 1024 * 1024
+        held = _hold_unfinished_headers(server, held_count)
 
         async def burst():
             async with httpx.AsyncClient(timeout=300) as client:
@@ -601,12 +622,18 @@ def test_peak_memory_at_the_defaults_stays_under_the_kubernetes_limit(model, tmp
                                      headers={"content-type": "application/json"}) for _ in range(4)]
                 return await asyncio.gather(*work)
 
-        statuses = [r.status_code for r in asyncio.run(burst())]
-        peak = _peak_resident_mib(server.pid)
+        try:
+            statuses = [r.status_code for r in asyncio.run(burst())]
+            peak = _peak_resident_mib(server.pid)
+        finally:
+            for connection in held:
+                connection.close()
+            resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+        time.sleep(0.5)  # the held connections' buffers freed
         settled = resident_kib(server.pid) / 1024
     limit = _kubernetes_memory_limit_mib()
     figures = {"peak_rss_mib": round(peak), "rss_after_mib": round(settled), "kubernetes_limit_mib": limit,
-               "statuses": statuses}
+               "held_header_connections": held_count, "statuses": statuses}
     (artifacts_dir() / "reliability-memory.json").write_text(json.dumps(figures, indent=1) + "\n")
     print(json.dumps(figures))
     # The JSON bodies' rgb and depth differ in size: 422 size_mismatch after decoding, as intended.

@@ -56,15 +56,16 @@ spec:
                   optional: true
           # Memory for the settings above (docs/service.md, "Memory"): about 130 MiB at rest, up to
           # 560 MiB per worker (a 4096 x 4096 image at size 2048), 90 MiB per admitted request
-          # (a 32 MB body) and 40 MiB for the default cap of 16384 idle connections:
-          # 130 + 2 x 560 + 6 x 90 + 40 = 1830 MiB at most. More workers or queue: raise it.
+          # (a 32 MB body) and 136 KiB per open connection (a full read buffer), 4096 of them at
+          # the default cap: 130 + 2 x 560 + 6 x 90 + 544 = 2334 MiB at most. More workers, queue
+          # places or connections: raise it.
           resources:
             requests:
               cpu: "1"
               memory: 1Gi
             limits:
               cpu: "2"
-              memory: 2Gi
+              memory: 2560Mi
           startupProbe:
             httpGet:
               path: /health
