@@ -35,7 +35,7 @@ RESERVED_FILES = 64
 # Each connection's read buffer at most (hyper's default is 408 KiB): it holds the request headers,
 # so it bounds what a connection whose headers never end can take, and the body's chunks, which
 # smaller buffers cut into more messages for the app (64 KiB cost a fifth of the raw-frame
-# throughput, 128 KiB nothing measurable).
+# throughput, 128 KiB 4 %, within the spread of the rounds).
 READ_BUFFER_BYTES = 128 * 1024
 
 
