@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import ctypes
 import logging
+import os
 import re
 import resource
 import signal
@@ -113,8 +114,9 @@ def _quiet_after_timeout(loop: asyncio.AbstractEventLoop, context: dict) -> None
         loop.default_exception_handler(context)
 
 
-async def serve(server: Server) -> None:
-    """Until SIGTERM or SIGINT; then at most the shutdown timeout for requests in flight."""
+async def serve(server: Server) -> bool:
+    """Until SIGTERM or SIGINT; then at most the shutdown timeout for requests in flight. False where
+    that timeout ended with requests still in flight."""
     loop = asyncio.get_running_loop()
 
     def stop() -> None:
@@ -130,6 +132,8 @@ async def serve(server: Server) -> None:
         # Their tasks are cancelled next, as the event loop closes; Granian and Starlette would log
         # each cancellation as an error with its traceback.
         logging.disable(logging.CRITICAL)
+        return False
+    return True
 
 
 def main() -> int:
@@ -158,7 +162,7 @@ def main() -> int:
     server = grasp_server(create_app(settings, runner), settings)
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
     try:
-        asyncio.run(serve(server))
+        drained = asyncio.run(serve(server))
     except RuntimeError as error:  # Granian's socket errors: in use, not permitted, no such address
         failure = OS_ERROR.match(str(error))
         if failure is None:
@@ -166,6 +170,12 @@ def main() -> int:
         print(f"error: cannot listen on {settings.host}:{settings.port}: {failure['reason']}", file=sys.stderr)
         return 2
     print(SHUTDOWN_MESSAGE, file=sys.stderr, flush=True)
+    if not drained:
+        # Granian's worker thread still holds the dropped connections, and calling into an
+        # interpreter that is finalising aborts the process (SIGABRT, a Rust panic): leave without
+        # finalising it. Nothing is lost: the requests were dropped, the output is flushed.
+        sys.stdout.flush()
+        os._exit(0)
     return 0
 
 
