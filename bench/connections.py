@@ -2,13 +2,14 @@
 against the real server (``python -m service`` on loopback, the shipped model, 1 onnxruntime thread):
 N idle connections opened as fast as one client can, then how long `GET /health` takes, how many
 sockets the server holds and its resident memory before and after. The client raises its own
-open-file limit to the hard one; N beyond that fails to open."""
+open-file limit to the hard one; connections beyond it, less 64 kept for the client's own use, are
+counted as not opened."""
 from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import os
-import resource
 import socket
 import sys
 import tempfile
@@ -18,7 +19,11 @@ from pathlib import Path
 import httpx
 
 from bench.server import ServerProcess, resident_kib
+from service.__main__ import RESERVED_FILES, raise_open_file_limit
 from service.settings import DEFAULT_MODEL
+
+# What a non-blocking connect answers while the handshake goes on (0 where it is done at once).
+CONNECTING = {0, errno.EINPROGRESS}
 
 
 def open_sockets(pid: int) -> int:
@@ -30,17 +35,22 @@ def open_sockets(pid: int) -> int:
     return count
 
 
-def flood(server: ServerProcess, count: int) -> str:
+def flood(server: ServerProcess, count: int, room: int) -> str:
+    """``count`` idle connections, at most ``room`` of them (the rest counted as not opened), then
+    GET /health: one line of figures."""
     rest_mib = resident_kib(server.pid) / 1024
-    connections, refused = [], 0
+    connections, refused = [], max(0, count - room)
     began = time.monotonic()
-    for _ in range(count):
-        connection = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        connection.setblocking(False)  # no waiting for the handshake: as fast as the client can
+    for _ in range(count - refused):
         try:
-            connection.connect_ex(("127.0.0.1", server.port))
+            connection = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        except OSError:  # out of descriptors all the same (other processes' files, say)
+            refused += 1
+            continue
+        connection.setblocking(False)  # no waiting for the handshake: as fast as the client can
+        if connection.connect_ex(("127.0.0.1", server.port)) in CONNECTING:
             connections.append(connection)
-        except OSError:
+        else:
             refused += 1
             connection.close()
     opened = time.monotonic() - began
@@ -67,8 +77,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.count < 1:
         parser.error("count must be at least 1")
-    _, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))  # the server process inherits it too
+    # The server process inherits the raised limit; this one keeps descriptors for the /health probe,
+    # the log and /proc, as the service keeps its own.
+    room = raise_open_file_limit() - RESERVED_FILES
     env = {"CFFGN_THREADS": "1"}
     if args.max_connections is not None:
         env["CFFGN_MAX_CONNECTIONS"] = str(args.max_connections)
@@ -77,7 +88,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as scratch:
         try:
             with ServerProcess(DEFAULT_MODEL, Path(scratch) / "server.log", env=env) as server:
-                print(flood(server, args.count))
+                print(flood(server, args.count, room))
         except RuntimeError as error:  # the server did not start: its output says why
             print(f"error: {error}", file=sys.stderr)
             return 2

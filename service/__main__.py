@@ -78,6 +78,11 @@ def _check_address(settings: Settings) -> None:
         probe.bind((settings.host, settings.port))
 
 
+def _cannot_listen(settings: Settings, reason: str) -> int:
+    print(f"error: cannot listen on {settings.host}:{settings.port}: {reason}", file=sys.stderr)
+    return 2
+
+
 def _return_freed_memory() -> None:
     """glibc keeps freed blocks below its mmap threshold in its heaps, and raises that threshold (up
     to 32 MB) each time a larger block is freed, so one 4096 x 4096 request left the process hundreds
@@ -91,12 +96,13 @@ def _return_freed_memory() -> None:
     libc.mallopt(m_mmap_threshold, 1 << 20)
 
 
-def _raise_open_file_limit() -> None:
+def raise_open_file_limit() -> int:
     """Every connection holds a file descriptor, and containers often start with a soft limit of
     1024 (hard limits are far higher): a client opening idle connections faster than the keep-alive
     timeout closes them would use those up, and then nothing is accepted, /health included. The soft
     limit is raised to the hard one, as Go's runtime and nginx's worker_rlimit_nofile do, and the
-    connection cap stays below it (``connection_cap``)."""
+    connection cap stays below it (``connection_cap``). Returns the soft limit now in force (a
+    client flooding the service needs the same room: bench/connections.py, the reliability tests)."""
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     ceiling = hard if hard != resource.RLIM_INFINITY else 1 << 20  # the kernel's default nr_open
     if soft != resource.RLIM_INFINITY and soft < ceiling:
@@ -104,6 +110,7 @@ def _raise_open_file_limit() -> None:
             resource.setrlimit(resource.RLIMIT_NOFILE, (ceiling, hard))
         except (ValueError, OSError):  # a ceiling the kernel refuses: keep what the process was given
             pass
+    return resource.getrlimit(resource.RLIMIT_NOFILE)[0]
 
 
 def _quiet_after_timeout(loop: asyncio.AbstractEventLoop, context: dict) -> None:
@@ -155,10 +162,9 @@ def main() -> int:
     try:
         _check_address(settings)
     except OSError as error:  # in use, not permitted, no such address
-        print(f"error: cannot listen on {settings.host}:{settings.port}: {error.strerror or error}", file=sys.stderr)
-        return 2
+        return _cannot_listen(settings, error.strerror or str(error))
     _return_freed_memory()
-    _raise_open_file_limit()
+    raise_open_file_limit()
     server = grasp_server(create_app(settings, runner), settings)
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.
     try:
@@ -167,8 +173,7 @@ def main() -> int:
         failure = OS_ERROR.match(str(error))
         if failure is None:
             raise
-        print(f"error: cannot listen on {settings.host}:{settings.port}: {failure['reason']}", file=sys.stderr)
-        return 2
+        return _cannot_listen(settings, failure["reason"])
     print(SHUTDOWN_MESSAGE, file=sys.stderr, flush=True)
     if not drained:
         # Granian's worker thread still holds the dropped connections, and calling into an

@@ -37,7 +37,7 @@ from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
 from bench.server import ServerProcess, resident_kib
 from grasp.imageio import encode_image
-from service.__main__ import READ_BUFFER_BYTES, SHUTDOWN_MESSAGE
+from service.__main__ import READ_BUFFER_BYTES, SHUTDOWN_MESSAGE, raise_open_file_limit
 from service.settings import Settings
 from tests.support.paths import REPO_ROOT
 from tests.support.reliability import (artifacts_dir, jpeg_file, png_bytes, png_file, repeated_scans,
@@ -596,9 +596,6 @@ def test_peak_memory_at_the_defaults_stays_under_the_kubernetes_limit(model, tmp
     the pixel limit (4096 x 4096) at the largest network size, and JSON bodies near the body limit,
     while the connection cap's worth of connections each fill their read buffer with headers."""
     connections = Settings.model_fields["max_connections"].default
-    _, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    room = hard if hard != resource.RLIM_INFINITY else 1 << 20
-    held_count = min(connections, room - 256)  # this process needs a descriptor for each too
     side = 4096
     rows, columns = np.mgrid[0:side, 0:side]
     colour = np.dstack([columns % 256, rows % 256, (rows + columns) % 256]).astype(np.uint8)
@@ -609,28 +606,30 @@ def test_peak_memory_at_the_defaults_stays_under_the_kubernetes_limit(model, tmp
     near_limit = json.dumps({"rgb": _b64(cv2.imencode(".png", noise)[1].tobytes()), "depth": _b64(GOOD_DEPTH)})
     # The defaults (2 workers, 4 queued, the cap) but a keep-alive timeout that lets the held headers
     # last through the burst.
-    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
-    resource.setrlimit(resource.RLIMIT_NOFILE, (room, hard))
-    with ServerProcess(model.path, tmp_path / "server.log", env={"CFFGN_KEEP_ALIVE_TIMEOUT": "60"}) as server:
-        assert 24e6 < len(near_limit) < 32 * 1024 * 1024
-        held = _hold_unfinished_headers(server, held_count)
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    held_count = min(connections, raise_open_file_limit() - 256)  # this process needs a descriptor for each too
+    try:
+        with ServerProcess(model.path, tmp_path / "server.log", env={"CFFGN_KEEP_ALIVE_TIMEOUT": "60"}) as server:
+            assert 24e6 < len(near_limit) < 32 * 1024 * 1024
+            held = _hold_unfinished_headers(server, held_count)
 
-        async def burst():
-            async with httpx.AsyncClient(timeout=300) as client:
-                work = [client.post(server.url + "/grasp", files=heavy, params=params) for _ in range(2)]
-                work += [client.post(server.url + "/grasp", content=near_limit,
-                                     headers={"content-type": "application/json"}) for _ in range(4)]
-                return await asyncio.gather(*work)
+            async def burst():
+                async with httpx.AsyncClient(timeout=300) as client:
+                    work = [client.post(server.url + "/grasp", files=heavy, params=params) for _ in range(2)]
+                    work += [client.post(server.url + "/grasp", content=near_limit,
+                                         headers={"content-type": "application/json"}) for _ in range(4)]
+                    return await asyncio.gather(*work)
 
-        try:
-            statuses = [r.status_code for r in asyncio.run(burst())]
-            peak = _peak_resident_mib(server.pid)
-        finally:
-            for connection in held:
-                connection.close()
-            resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
-        time.sleep(0.5)  # the held connections' buffers freed
-        settled = resident_kib(server.pid) / 1024
+            try:
+                statuses = [r.status_code for r in asyncio.run(burst())]
+                peak = _peak_resident_mib(server.pid)
+            finally:
+                for connection in held:
+                    connection.close()
+            time.sleep(0.5)  # the held connections' buffers freed
+            settled = resident_kib(server.pid) / 1024
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
     limit = _kubernetes_memory_limit_mib()
     figures = {"peak_rss_mib": round(peak), "rss_after_mib": round(settled), "kubernetes_limit_mib": limit,
                "held_header_connections": held_count, "statuses": statuses}
