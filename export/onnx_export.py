@@ -21,6 +21,7 @@ from torch import nn
 from grasp.constants import CHANNELS, CROP_SIZE, SIZE_MULTIPLE, WIDTH_SCALE
 from grasp.inputs import NORMALISATION
 from grasp.maps import MAP_NAMES
+from export.fold import fold_heads
 from training.model import count_parameters
 
 INPUT_NAME = "rgbd"
@@ -82,13 +83,15 @@ def _export_graph(model: nn.Module, path: Path, opset: int) -> None:
 
 
 def export_onnx(model: nn.Module, out: Path, metadata: dict[str, str], opset: int = OPSET) -> Path:
-    """Write ``model`` (eval mode) to ``out`` as a single ONNX file with ``metadata``; checks it."""
+    """Write ``model`` (eval mode) to ``out`` as a single ONNX file with ``metadata``; checks it.
+    Replicate-padded heads are written folded below the last resize (export.fold): the same
+    outputs, faster; check_parity compares the file with ``model`` as it is."""
     model = model.eval()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as scratch:
         raw = Path(scratch) / "raw.onnx"
-        _export_graph(model, raw, opset)
+        _export_graph(fold_heads(model), raw, opset)
         graph = onnx.load(str(raw))
     graph.graph.name = metadata.get("name", "cffgn")
     graph.doc_string = f"{metadata.get('architecture', '')} grasp network: rgbd -> q, cos2, sin2, width"

@@ -227,3 +227,16 @@ def test_onnx_export_with_dynamic_size_runs_in_onnxruntime(arch, tmp_path):
         for e, g in zip(expected, got):
             assert g.shape == (n, 1, h, w)
             np.testing.assert_allclose(g, e.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_the_heads_padding_changes_only_the_border_and_keeps_the_weights():
+    zeros, replicate = build_model("cffgn").eval(), build_model("cffgn", head_padding="replicate").eval()
+    replicate.load_state_dict(zeros.state_dict())
+    x = torch.rand(1, 4, 224, 224)
+    with torch.no_grad():
+        a, b = zeros(x)[0], replicate(x)[0]
+    # The heads run at 1/2 resolution and are resized x2: their border row reaches 3 output pixels in.
+    assert torch.equal(a[..., 4:-4, 4:-4], b[..., 4:-4, 4:-4]) and not torch.equal(a, b)
+    with pytest.raises(ValueError, match="head_padding must be one of"):
+        build_model("cffgn", head_padding="reflect")
+

@@ -48,7 +48,10 @@ def test_checkpoint_is_the_soup_of_the_shipped_recipe(shipped):
     assert [(m["name"], m["set"]) for m in members] == [(m["name"], m.get("set", [])) for m in recipe["member"]]
     assert [m["path"] for m in members] == [str(member_checkpoint(recipe, m)) for m in recipe["member"]]
     assert all(len(m["weights_sha256"]) == 64 for m in members) and "warning" not in config["soup"]
-    assert config["model"] == {"activation": "silu"} and model.config.activation == "silu"
+    # The recipe's own model options: SiLU from the members, replicate-padded heads from the recipe.
+    assert config["model"] == {"activation": "silu", "head_padding": "replicate"} == {
+        "activation": "silu", **recipe["model"]}
+    assert model.config.activation == "silu" and model.heads.maps.padding_mode == "replicate"
     log = [json.loads(line) for line in LOG.read_text().splitlines()]
     named = lambda stage: list(dict.fromkeys(r["member"] for r in log if r["stage"] == stage))
     assert {r["stage"] for r in log} == {1, 2, 3}
@@ -68,6 +71,14 @@ def test_onnx_is_the_checkpoint(shipped):
     assert meta["weights_sha256"] == file_sha256(CHECKPOINT)
     assert meta["architecture"] == "cffgn" and meta["input_channels"] == "depth,r,g,b"
     assert float(meta["width_scale"]) == 150.0
+
+
+def test_onnx_runs_the_heads_folded_below_the_last_resize(shipped):
+    # export.fold: the last bilinear x2 goes into the heads' convolution (replicate padding, 16
+    # phase channels, DepthToSpace); test_onnx_matches_pytorch_on_a_scene checks the maps.
+    nodes = onnx.load(str(ONNX)).graph.node
+    assert [n.op_type for n in nodes].count("DepthToSpace") == 1
+    assert [a.s for n in nodes if n.op_type == "Pad" for a in n.attribute if a.name == "mode"] == [b"edge"]
 
 
 def test_onnx_matches_pytorch_on_a_scene(shipped, tmp_path):

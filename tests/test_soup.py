@@ -119,6 +119,13 @@ def test_a_recipe_trains_its_missing_members_then_averages_them(tmp_path, capsys
     assert capsys.readouterr().out.count(" is there") == 2 and [p.stat().st_mtime_ns for p in members] == before
     again = load_checkpoint(tmp_path / "again.pt")[0].state_dict()
     assert all(torch.equal(again[name], value) for name, value in mixed.state_dict().items())
+    # A recipe's own parameter-free model options: the same mean, in a network built with them.
+    padded = tmp_path / "padded.toml"
+    padded.write_text(recipe.read_text().replace("[[member]]", 'model = { head_padding = "replicate" }\n[[member]]', 1))
+    assert main(["--recipe", str(padded), "--out", str(tmp_path / "padded")]) == 0
+    model, config = load_checkpoint(tmp_path / "padded.pt")
+    assert config["model"] == {"head_padding": "replicate"} and model.heads.maps.padding_mode == "replicate"
+    assert all(torch.equal(model.state_dict()[name], value) for name, value in mixed.state_dict().items())
 
 
 def test_a_recipe_from_a_soup_continues_its_log(tmp_path):
@@ -143,6 +150,8 @@ def test_a_recipe_from_a_soup_continues_its_log(tmp_path):
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\n', 0, "member a: epoch must be a whole number >= 1"),
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nset = "seed=1"\n', 2, "member b: set must be a list"),
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nset = ["colour_dropout=2"]\n', 1, "member b did not write"),
+    ('model = { decoder_channels = [8] }\n[[member]]\nname = "a"\n\n[[member]]\nname = "b"\n', 2,
+     "model may set only the parameter-free options ['activation', 'head_padding']"),
 ])
 def test_bad_recipes_are_clear_errors(tmp_path, capsys, members, epoch, message):
     recipe = _recipe(tmp_path, members, epoch)

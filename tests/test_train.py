@@ -190,12 +190,19 @@ def test_init_weights_starts_from_a_checkpoint_and_refuses_another_architecture(
     # The activation has no weights: a fine-tune may swap it; any other architecture change is refused.
     assert train_main(_overrides(scenes, tmp_path / "silu", "epochs=1", "model.activation=silu",
                                  f"init_weights={first / 'best.pt'}")) == 0
-    # Not named, the activation is the starting weights' (SiLU weights stay SiLU); named, it is the config's.
-    for name, sets, activation in [("kept", [], "silu"), ("back", ["model.activation=mish"], "mish")]:
+    # So may the heads' padding.
+    assert train_main(_overrides(scenes, tmp_path / "silu", "epochs=1", "model.activation=silu",
+                                 "model.head_padding=replicate", f"init_weights={first / 'best.pt'}")) == 0
+    # Not named, the parameter-free options are the starting weights' (SiLU weights stay SiLU); named,
+    # they are the config's.
+    for name, sets, activation, padding in [("kept", [], "silu", "replicate"),
+                                            ("back", ["model.activation=mish"], "mish", "replicate"),
+                                            ("zeros", ["model.head_padding=zeros"], "silu", "zeros")]:
         assert train_main(_overrides(scenes, tmp_path / name, "epochs=1", *sets,
                                      f"init_weights={tmp_path / 'silu' / 'best.pt'}")) == 0
         model, config = load_checkpoint(tmp_path / name / "best.pt")
-        assert config["model"] == {"activation": activation} and model.config.activation == activation
+        assert config["model"] == {"activation": activation, "head_padding": padding}
+        assert model.config.activation == activation and model.heads.maps.padding_mode == padding
     assert train_main(_overrides(scenes, tmp_path / "x", "epochs=1", "arch=ggcnn",
                                  f"init_weights={first / 'best.pt'}")) == 2
     assert "init_weights" in capsys.readouterr().err

@@ -239,13 +239,16 @@ class GraspHeads(nn.Module):
     With upsample > 1 the four logit maps are first resized bilinearly by that factor (cheap: four
     channels), so that the network's last features need not be at full resolution."""
 
-    def __init__(self, in_channels: int, kernel_size: int = 1, upsample: int = 1):
+    def __init__(self, in_channels: int, kernel_size: int = 1, upsample: int = 1, padding_mode: str = "zeros"):
         super().__init__()
-        self.maps = nn.Conv2d(in_channels, 4, kernel_size, padding=(kernel_size - 1) // 2)
+        self.maps = nn.Conv2d(in_channels, 4, kernel_size, padding=(kernel_size - 1) // 2, padding_mode=padding_mode)
         self.upsample = upsample
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        logits = self.maps(x)
+        return self.finish(self.maps(x))
+
+    def finish(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The four logit maps -> the four output maps (resized, then squashed)."""
         if self.upsample != 1:
             logits = F.interpolate(logits, scale_factor=float(self.upsample), mode="bilinear",
                                    align_corners=False)

@@ -36,6 +36,9 @@ from training.layers import (
 from training.references import GGCNN, GRConvNet
 
 STEM_STRIDE = 8  # 9 x 9 conv stride 2, 5 x 5 conv stride 2, 2 x 2 max pooling
+HEAD_PADDINGS = ("zeros", "replicate")
+# ModelConfig options that no weight depends on: a checkpoint's weights load under any of their values.
+PARAMETER_FREE_OPTIONS = ("activation", "head_padding")
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,9 @@ class ModelConfig:
     # resized bilinearly over the remaining factor, 8 / 2**len(decoder_channels).
     decoder_channels: tuple[int, ...] = (40, 16)
     head_kernel: int = 3
+    # "replicate" (parameter-free, so weights carry over) makes the heads' convolution commute exactly
+    # with the bilinear x2 before it: the export then runs it at the lower resolution (export.fold).
+    head_padding: str = "zeros"
     cbam_reduction: int = 8
     dropout: float = 0.3
     activation: str = "mish"   # the DSCM's (training.layers.ACTIVATIONS); parameter-free, so weights carry over
@@ -76,6 +82,8 @@ class ModelConfig:
             raise ValueError("BiFPN needs at least two pyramid_channels (three levels with the 1/8 one)")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.head_padding not in HEAD_PADDINGS:
+            raise ValueError(f"head_padding must be one of {list(HEAD_PADDINGS)}, got {self.head_padding!r}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
 
@@ -126,7 +134,8 @@ class GraspNet(nn.Module):
         self.decoder = nn.Sequential(*stages)
         self.dropout = nn.Dropout(config.dropout)
         self.heads = GraspHeads(width, config.head_kernel,
-                                upsample=STEM_STRIDE // 2 ** len(config.decoder_channels))
+                                upsample=STEM_STRIDE // 2 ** len(config.decoder_channels),
+                                padding_mode=config.head_padding)
 
     def _fuse_pyramid(self, x: torch.Tensor) -> torch.Tensor:
         levels = [x]

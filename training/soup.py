@@ -29,6 +29,7 @@ import torch
 
 from training.checkpoint import (checkpoint_paths, checkpoint_stem, load_checkpoint, read_checkpoint_config,
                                  save_checkpoint)
+from training.model import PARAMETER_FREE_OPTIONS, build_model
 
 # What must be equal for the members' weights to mean the same thing.
 SHARED_KEYS = ("arch", "model", "width_scale", "input_size", "normalisation", "channels")
@@ -72,10 +73,22 @@ def soup(paths: list[str | Path]) -> tuple[torch.nn.Module, dict]:
     return first_model.eval(), config
 
 
+def with_options(model: torch.nn.Module, config: dict, options: dict) -> tuple[torch.nn.Module, dict]:
+    """``model``'s weights in a network built with the parameter-free ``options`` too."""
+    if not options:
+        return model, config
+    config = {**config, "model": {**config.get("model", {}), **options}}
+    rebuilt = build_model(config["arch"], **config["model"])
+    rebuilt.load_state_dict(model.state_dict())
+    return rebuilt.eval(), config
+
+
 def read_recipe(path: str | Path) -> dict:
     """A soup recipe (TOML): ``base`` (a training config), ``runs`` (member NAME trains into RUNS/NAME),
     ``epoch`` (the checkpoint each member gives), ``set`` (overrides for every member) and one
-    ``[[member]]`` table per member with its ``name``, its own ``set`` and optionally its own ``epoch``."""
+    ``[[member]]`` table per member with its ``name``, its own ``set`` and optionally its own ``epoch``;
+    optionally ``model``, parameter-free model options the soup itself gets (the members' mean
+    under another head padding, say)."""
     path = Path(path)
     try:
         recipe = tomllib.loads(path.read_text())
@@ -83,10 +96,14 @@ def read_recipe(path: str | Path) -> dict:
         raise FileNotFoundError(f"recipe {path} not found") from None
     except tomllib.TOMLDecodeError as error:
         raise ValueError(f"recipe {path}: {error}") from None
-    unknown = set(recipe) - {"base", "runs", "epoch", "set", "member"}
+    unknown = set(recipe) - {"base", "runs", "epoch", "set", "member", "model"}
     if unknown or not {"base", "runs", "epoch"} <= set(recipe):
         raise ValueError(f"recipe {path} needs base, runs and epoch (and [[member]] tables); "
                          f"unknown keys: {sorted(unknown) or 'none'}")
+    options = recipe.get("model", {})
+    if not isinstance(options, dict) or not set(options) <= set(PARAMETER_FREE_OPTIONS):
+        raise ValueError(f"recipe {path}: model may set only the parameter-free options "
+                         f"{list(PARAMETER_FREE_OPTIONS)}, got {options!r}")
     members = recipe.get("member", [])
     names = [m.get("name") for m in members]
     if len(members) < 2 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
@@ -184,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         checkpoints = train_members(recipe, args.set) if recipe else args.checkpoints
         model, config = soup(checkpoints)
         if recipe:
+            model, config = with_options(model, config, recipe.get("model", {}))
             config["soup"]["recipe"] = args.recipe
             for entry, member in zip(config["soup"]["members"], recipe["member"]):
                 entry.update(name=member["name"], set=member.get("set", []))

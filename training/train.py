@@ -36,7 +36,7 @@ from grasp.maps import MAP_NAMES
 from training.checkpoint import load_checkpoint, read_checkpoint_config, save_checkpoint
 from training.config import TrainConfig, load_config
 from training.sources import build_split_datasets
-from training.model import build_model
+from training.model import PARAMETER_FREE_OPTIONS, build_model
 from training.predict import accuracy_on
 
 
@@ -146,20 +146,23 @@ def checkpoint_config(cfg: TrainConfig, extra: dict) -> dict:
     }
 
 
-def _without_activation(overrides: dict) -> dict:
-    return {key: value for key, value in overrides.items() if key != "activation"}
+def _weighted_options(overrides: dict) -> dict:
+    """The model options the weights depend on (all but PARAMETER_FREE_OPTIONS)."""
+    return {key: value for key, value in overrides.items() if key not in PARAMETER_FREE_OPTIONS}
 
 
-def _with_start_activation(cfg: TrainConfig) -> TrainConfig:
-    """A fine-tune keeps its starting weights' activation unless the config names one: weights
-    trained with SiLU (the shipped model's) would otherwise be fine-tuned as the default Mish."""
-    if not cfg.init_weights or "activation" in cfg.model:
+def _with_start_options(cfg: TrainConfig) -> TrainConfig:
+    """A fine-tune keeps its starting weights' parameter-free options (activation, head padding)
+    unless the config names them: weights trained with SiLU (the shipped model's) would otherwise
+    be fine-tuned as the default Mish."""
+    if not cfg.init_weights:
         return cfg
     try:
-        activation = read_checkpoint_config(cfg.init_weights).get("model", {}).get("activation")
+        start = read_checkpoint_config(cfg.init_weights).get("model", {})
     except FileNotFoundError:  # _initial_model says what is missing
         return cfg
-    return replace(cfg, model={**cfg.model, "activation": activation}) if activation else cfg
+    inherited = {key: start[key] for key in PARAMETER_FREE_OPTIONS if key in start and key not in cfg.model}
+    return replace(cfg, model={**cfg.model, **inherited}) if inherited else cfg
 
 
 def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
@@ -168,8 +171,8 @@ def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
     if not cfg.init_weights:
         return model
     start, config = load_checkpoint(cfg.init_weights)
-    # The activation has no weights: a fine-tune may change it (the rest must match).
-    if config["arch"] != cfg.arch or _without_activation(config.get("model", {})) != _without_activation(cfg.model):
+    # A fine-tune may change the parameter-free options (the rest must match).
+    if config["arch"] != cfg.arch or _weighted_options(config.get("model", {})) != _weighted_options(cfg.model):
         raise ValueError(f"init_weights {cfg.init_weights} is a {config['arch']} {config.get('model', {})}, "
                          f"not the configured {cfg.arch} {cfg.model}")
     model.load_state_dict(start.state_dict())
@@ -179,7 +182,7 @@ def _initial_model(cfg: TrainConfig) -> torch.nn.Module:
 def train(cfg: TrainConfig, rt: Runtime | None = None) -> dict:
     """Train one model into ``cfg.out_dir``; the summary (best validation accuracy and its epoch)."""
     rt = rt or init_runtime()
-    cfg = _with_start_activation(cfg)
+    cfg = _with_start_options(cfg)
     seed_everything(cfg.seed)
     out = Path(cfg.out_dir)
     if rt.main:
