@@ -236,7 +236,7 @@ def test_the_heads_padding_changes_only_the_border_and_keeps_the_weights():
     with torch.no_grad():
         a, b = zeros(x)[0], replicate(x)[0]
     # The heads run at 1/2 resolution and are resized x2: their border row reaches 3 output pixels in.
-    assert torch.equal(a[..., 4:-4, 4:-4], b[..., 4:-4, 4:-4]) and not torch.equal(a, b)
+    assert torch.equal(a[..., 3:-3, 3:-3], b[..., 3:-3, 3:-3]) and not torch.equal(a[..., 2, 3:-3], b[..., 2, 3:-3])
     with pytest.raises(ValueError, match="head_padding must be one of"):
         build_model("cffgn", head_padding="reflect")
 
