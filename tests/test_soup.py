@@ -152,6 +152,8 @@ def test_a_recipe_from_a_soup_continues_its_log(tmp_path):
     ('[[member]]\nname = "a"\n\n[[member]]\nname = "b"\nset = ["colour_dropout=2"]\n', 1, "member b did not write"),
     ('model = { decoder_channels = [8] }\n[[member]]\nname = "a"\n\n[[member]]\nname = "b"\n', 2,
      "model may set only the parameter-free options ['activation', 'head_padding']"),
+    ('model = { head_padding = "reflect" }\n[[member]]\nname = "a"\n\n[[member]]\nname = "b"\n', 2,
+     "model: head_padding must be one of ['zeros', 'replicate'], got 'reflect'"),
 ])
 def test_bad_recipes_are_clear_errors(tmp_path, capsys, members, epoch, message):
     recipe = _recipe(tmp_path, members, epoch)

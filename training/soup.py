@@ -29,7 +29,7 @@ import torch
 
 from training.checkpoint import (checkpoint_paths, checkpoint_stem, load_checkpoint, read_checkpoint_config,
                                  save_checkpoint)
-from training.model import PARAMETER_FREE_OPTIONS, build_model
+from training.model import PARAMETER_FREE_OPTIONS, ModelConfig, build_model
 
 # What must be equal for the members' weights to mean the same thing.
 SHARED_KEYS = ("arch", "model", "width_scale", "input_size", "normalisation", "channels")
@@ -104,6 +104,10 @@ def read_recipe(path: str | Path) -> dict:
     if not isinstance(options, dict) or not set(options) <= set(PARAMETER_FREE_OPTIONS):
         raise ValueError(f"recipe {path}: model may set only the parameter-free options "
                          f"{list(PARAMETER_FREE_OPTIONS)}, got {options!r}")
+    try:  # their values too, before hours of training
+        ModelConfig.from_overrides(**options)
+    except ValueError as error:
+        raise ValueError(f"recipe {path}: model: {error}") from None
     members = recipe.get("member", [])
     names = [m.get("name") for m in members]
     if len(members) < 2 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
