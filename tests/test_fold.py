@@ -55,7 +55,8 @@ def test_a_folded_network_gives_the_same_maps(arch):
 def test_zero_padded_heads_are_not_folded():
     model = build_model("cffgn").eval()
     assert fold_heads(model) is model
-    assert fold_heads(build_model("ggcnn")) is not None
+    reference = build_model("ggcnn")  # not a GraspNet: exported as it is
+    assert fold_heads(reference) is reference
     with pytest.raises(ValueError, match="replicate-padded"):
         PolyphaseHeads(GraspHeads(16, 3))
 
