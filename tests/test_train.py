@@ -187,10 +187,8 @@ def test_init_weights_starts_from_a_checkpoint_and_refuses_another_architecture(
     assert train_main(_overrides(scenes, fresh, "epochs=1", "lr=0", "weight_decay=0")) == 0
     other = torch.load(fresh / "last.pt", weights_only=True)
     assert not all(torch.equal(start[k], other[k]) for k in start)
-    # The activation has no weights: a fine-tune may swap it; any other architecture change is refused.
-    assert train_main(_overrides(scenes, tmp_path / "silu", "epochs=1", "model.activation=silu",
-                                 f"init_weights={first / 'best.pt'}")) == 0
-    # So may the heads' padding.
+    # The activation and the heads' padding have no weights: a fine-tune may swap them (here both at
+    # once; each alone in "back" and "zeros" below); any other architecture change is refused.
     assert train_main(_overrides(scenes, tmp_path / "silu", "epochs=1", "model.activation=silu",
                                  "model.head_padding=replicate", f"init_weights={first / 'best.pt'}")) == 0
     # Not named, the parameter-free options are the starting weights' (SiLU weights stay SiLU); named,
