@@ -335,6 +335,64 @@ def grasp_in_camera(grasp: Grasp, depth_m, intrinsics: Intrinsics,
                        opening_m=grasp.length * z / k.fx, jaw_m=grasp.width * z / k.fx, depth_m=z)
 
 
+@dataclass(frozen=True)
+class TableGrasp:
+    """A grasp taken from above the table: approach along the table's normal, opening in its plane."""
+
+    quaternion: tuple[float, float, float, float]  # (x, y, z, w), optical frame: z the approach, x the opening
+    opening_m: float                               # between the opening line's ends, on the table-parallel plane
+    jaw_m: float
+    normal: tuple[float, float, float]             # the table's unit normal, pointing at the camera
+    tilt_deg: float                                # between the optical axis and the normal
+
+
+def grasp_on_table(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> TableGrasp | None:
+    """The grasp as a gripper coming down onto the table (``normal``: the support plane's, optical frame).
+
+    ``grasp_in_camera``'s pose turns about the optical axis, which is the approach only for a camera
+    looking straight down; a tilted camera sees lengths along its tilt foreshortened. Here the rays
+    through the ends of the opening line and of the jaw line meet the plane through ``position``
+    (the grasp's centre) parallel to the table: their distances are the opening and the jaw, the
+    opening's direction is the frame's x axis, and z points along -normal, down onto the table.
+    ``None`` where such a ray misses that plane (it passes the camera's horizon).
+    """
+    if not grasp.is_valid:
+        raise ValueError("grasp has NaN fields")
+    n = np.asarray(normal, dtype=np.float64)
+    p = np.asarray(position, dtype=np.float64)
+    if n.shape != (3,) or p.shape != (3,) or not (np.isfinite(n).all() and np.isfinite(p).all()):
+        raise ValueError("normal and position must be 3 finite numbers each")
+    norm = float(np.linalg.norm(n))
+    if norm < 1e-9:
+        raise ValueError("normal has zero length")
+    n = n / norm
+    offset = float(n @ p)
+    if offset > 0:  # pointing away from the camera: turn it round
+        n, offset = -n, -offset
+    k = intrinsics
+    along = 0.5 * grasp.length * np.array([math.cos(grasp.angle), -math.sin(grasp.angle)])  # image y points down
+    across = 0.5 * grasp.width * np.array([math.sin(grasp.angle), math.cos(grasp.angle)])
+    centre = np.array([grasp.x, grasp.y])
+    points = []
+    for u, v in (centre - along, centre + along, centre - across, centre + across):
+        ray = np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
+        along = float(n @ ray)
+        if offset >= 0 or along >= -1e-6 * float(np.linalg.norm(ray)):
+            return None
+        points.append(ray * (offset / along))
+    x_axis = points[1] - points[0]
+    opening = float(np.linalg.norm(x_axis))
+    if opening < 1e-12:
+        return None
+    x_axis /= opening
+    z_axis = -n
+    rotation = np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis])
+    tilt = math.degrees(math.acos(min(1.0, abs(float(n[2])))))
+    return TableGrasp(quaternion=quaternion_from_matrix(rotation), opening_m=opening,
+                      jaw_m=float(np.linalg.norm(points[3] - points[2])), normal=tuple(float(c) for c in n),
+                      tilt_deg=tilt)
+
+
 def check_rigid_transform(transform) -> np.ndarray:
     """The 4 x 4 float64 array, or ``ValueError`` saying why it is not a rigid transform."""
     t = np.asarray(transform, dtype=np.float64)

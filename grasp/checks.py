@@ -123,8 +123,9 @@ class SupportPlane:
         """The unit normal pointing at the camera and the camera's distance from the plane (metres)."""
         k = intrinsics
         n = np.array([self.a * k.fx, self.b * k.fy, self.a * k.cx + self.b * k.cy + self.c])
-        norm = float(np.linalg.norm(n))
-        return -n / norm, 1.0 / norm
+        largest = float(np.abs(n).max())  # scaled first: absurd focal lengths must not overflow the square
+        norm = float(np.linalg.norm(n / largest))
+        return -n / largest / norm, 1.0 / (largest * norm)
 
 
 def _valid_samples(depth: np.ndarray, bounds: tuple[int, int, int, int], rng) -> np.ndarray:

@@ -18,8 +18,8 @@ from rosbags.rosbag2 import Reader, Writer
 from rosbags.rosbag2.enums import StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 
-from robot.ros_messages import (GRASPS_TOPIC, MARKERS_TOPIC, camera_model, detect_frame, marker_array, pose_array,
-                                 rosbags_factory, stamp_ns)
+from robot.ros_messages import (GRASPS_TOPIC, MARKERS_TOPIC, camera_model, check_approach, detect_frame, marker_array,
+                                 pose_array, rosbags_factory, stamp_ns)
 from service.errors import ServiceError
 
 TOPIC_TYPES = {"color": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image", "info": "sensor_msgs/msg/CameraInfo"}
@@ -109,9 +109,12 @@ def _synchronised(reader: Reader, typestore, roles: dict, pairs: list[FramePair]
 
 
 def detect_bag(source: Path, target: Path, detector, color: str, depth: str, info: str, top_k: int = 1,
-               roi=None, size=None, tolerance_s: float = 0.02, depth_scale: float = 0.001, rotations=None) -> str:
+               roi=None, size=None, tolerance_s: float = 0.02, depth_scale: float = 0.001, rotations=None,
+               approach: str = "camera") -> str:
     """Writes ``target``; returns a summary. ValueError for a bag that cannot be processed (and no ``target``).
-    ``roi``, ``size`` and ``rotations``: POST /grasp's (None: its defaults)."""
+    ``roi``, ``size`` and ``rotations``: POST /grasp's (None: its defaults); ``approach``: the poses'
+    (``robot.ros_messages``)."""
+    check_approach(approach)
     typestore = get_typestore(Stores.ROS2_HUMBLE)
     new = rosbags_factory(typestore)
     try:
@@ -142,8 +145,8 @@ def detect_bag(source: Path, target: Path, detector, color: str, depth: str, inf
                     grasps = []
                     rejected.append(f"{pair.colour_stamp}: {error.code}: {error.detail}")
                 frame_id = colour_msg.header.frame_id or info_frame
-                poses = pose_array(new, grasps, pair.colour_stamp, frame_id)
-                markers = marker_array(new, grasps, pair.colour_stamp, frame_id)
+                poses = pose_array(new, grasps, pair.colour_stamp, frame_id, approach)
+                markers = marker_array(new, grasps, pair.colour_stamp, frame_id, approach)
                 writer.write(grasps_out, pair.log_time, typestore.serialize_cdr(poses, poses.__msgtype__))
                 writer.write(markers_out, pair.log_time, typestore.serialize_cdr(markers, markers.__msgtype__))
                 written += 1

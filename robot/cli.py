@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from grasp.camera import CameraModel, Intrinsics
+from robot.ros_messages import APPROACHES
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEPTH_SUFFIXES = (".png", ".tiff", ".tif", ".npy")
@@ -182,7 +183,7 @@ def bag(args) -> int:
     try:
         summary = detect_bag(args.input, args.output, _detector(args.model), color=args.color, depth=args.depth,
                              info=args.info, top_k=args.top_k, roi=args.roi, size=args.size,
-                             rotations=args.rotations,
+                             rotations=args.rotations, approach=args.approach,
                              tolerance_s=args.tolerance_ms / 1000, depth_scale=args.depth_scale)
     except ValueError as error:
         raise UsageError(str(error)) from None
@@ -247,6 +248,10 @@ def parser() -> argparse.ArgumentParser:
                             help="largest stamp difference between colour and depth (default 20)")
     bag_parser.add_argument("--depth-scale", type=float, default=0.001,
                             help="metres per unit of 16UC1 depth (default 0.001: millimetres)")
+    bag_parser.add_argument("--approach", choices=APPROACHES, default="camera",
+                            help="the poses' z axis: the optical axis (camera, default) or the fitted table's "
+                                 "normal, down onto it (table: for a camera that looks obliquely down; grasps "
+                                 "without a fitted table are left out)")
     bag_parser.set_defaults(run=bag)
     return top
 

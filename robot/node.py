@@ -14,8 +14,8 @@ from __future__ import annotations
 import importlib
 import sys
 
-from robot.ros_messages import (BEST_GRASP_TOPIC, GRASPS_TOPIC, MARKERS_TOPIC, best_pose, camera_model, detect_frame,
-                                marker_array, pose_array, stamp_ns)
+from robot.ros_messages import (BEST_GRASP_TOPIC, GRASPS_TOPIC, MARKERS_TOPIC, best_pose, camera_model, check_approach,
+                                detect_frame, marker_array, pose_array, stamp_ns)
 
 # Parameter -> default. 0 / "" keep the service's own default (CFFGN_* environment variables).
 PARAMETERS = {
@@ -35,6 +35,8 @@ PARAMETERS = {
     "gripper_max_opening": 0.0,    # metres
     "gripper_finger_width": 0.0,
     "gripper_finger_depth": 0.0,
+    "approach": "camera",          # the poses' z axis: "camera" (the optical axis) or "table" (down onto the
+                                   # fitted table: for a camera that looks obliquely down)
     "slop": 0.02,                  # seconds between colour and depth stamps
     "queue_size": 10,
 }
@@ -79,6 +81,7 @@ def main(argv=None) -> int:
     rclpy.init(args=argv)
     node = Node("cffgn")
     values = {name: node.declare_parameter(name, default).value for name, default in PARAMETERS.items()}
+    approach = check_approach(values["approach"])
     detector = Detector(values["model"] or None)
     options = detection_options(values)
     publishers = {key: node.create_publisher(message_class(msgtype), topic, 10) for key, msgtype, topic in (
@@ -93,9 +96,9 @@ def main(argv=None) -> int:
         except (ValueError, ServiceError) as error:  # this frame only; the next may be fine
             node.get_logger().warning(f"no grasps for this frame: {error}", throttle_duration_sec=5.0)
             grasps = []
-        publishers["grasps"].publish(pose_array(rclpy_factory, grasps, stamp, frame_id))
-        publishers["markers"].publish(marker_array(rclpy_factory, grasps, stamp, frame_id))
-        best = best_pose(rclpy_factory, grasps, stamp, frame_id)
+        publishers["grasps"].publish(pose_array(rclpy_factory, grasps, stamp, frame_id, approach))
+        publishers["markers"].publish(marker_array(rclpy_factory, grasps, stamp, frame_id, approach))
+        best = best_pose(rclpy_factory, grasps, stamp, frame_id, approach)
         if best is not None:
             publishers["best"].publish(best)
 

@@ -5,9 +5,11 @@ outgoing ones are made by ``new(msgtype, **fields)``, which ``rosbags_factory`` 
 typestore and the node on rclpy's message classes.
 
 Frames: every pose is in the colour camera's optical frame (the colour image's ``frame_id``, REP 103:
-x right, y down, z forward). A grasp's orientation is its rotation about the optical axis: the
-pose's x axis is the opening direction (from one finger to the other), its z axis the optical axis
-(the approach, into the scene). Poses are best first.
+x right, y down, z forward). Its x axis is the opening direction (from one finger to the other);
+its z axis, the approach, is the optical axis (``approach="camera"``, POST /grasp's
+``camera.quaternion``) or the fitted table's normal, down onto the table (``approach="table"``, its
+``table.quaternion``: for a camera that looks obliquely down; grasps without one are left out).
+Poses are best first.
 """
 from __future__ import annotations
 
@@ -27,6 +29,8 @@ MARKER_NAMESPACE = "cffgn"
 LINE_WIDTH_M = 0.003
 BEST_COLOUR = (0.16, 0.78, 0.24)   # RGB 0-1: the best grasp
 OTHER_COLOUR = (1.0, 0.84, 0.0)    # the others, fainter with lower quality
+
+APPROACHES = ("camera", "table")
 
 MessageFactory = Callable[..., object]
 
@@ -93,24 +97,39 @@ def _pose(new: MessageFactory, position, quaternion):
                orientation=new("geometry_msgs/msg/Quaternion", x=qx, y=qy, z=qz, w=qw))
 
 
-def placed(grasps: list[GraspResult]) -> list[GraspResult]:
-    """The grasps that have a camera pose (those with a valid depth near their centre), best first."""
-    return [g for g in grasps if g.camera is not None]
+def check_approach(approach: str) -> str:
+    if approach not in APPROACHES:
+        raise ValueError(f"approach must be one of {', '.join(APPROACHES)}, not {approach!r}")
+    return approach
 
 
-def pose_array(new: MessageFactory, grasps: list[GraspResult], stamp: int, frame_id: str):
+def placed(grasps: list[GraspResult], approach: str = "camera") -> list[GraspResult]:
+    """The grasps that have a pose for ``approach`` (a valid depth near their centre; for "table" a
+    fitted support plane too), best first."""
+    check_approach(approach)
+    return [g for g in grasps if g.camera is not None and (approach == "camera" or g.table is not None)]
+
+
+def gripper_pose(grasp: GraspResult, approach: str) -> tuple[list[float], list[float], float, float]:
+    """Position, orientation, opening and jaw (metres) of a placed grasp for ``approach``."""
+    if approach == "table":
+        return grasp.camera.position, grasp.table.quaternion, grasp.table.opening, grasp.table.jaw
+    return grasp.camera.position, grasp.camera.quaternion, grasp.camera.opening, grasp.camera.jaw
+
+
+def pose_array(new: MessageFactory, grasps: list[GraspResult], stamp: int, frame_id: str, approach: str = "camera"):
     """``geometry_msgs/msg/PoseArray`` of the grasps in the camera's optical frame, best first."""
-    poses = [_pose(new, g.camera.position, g.camera.quaternion) for g in placed(grasps)]
+    poses = [_pose(new, *gripper_pose(g, approach)[:2]) for g in placed(grasps, approach)]
     return new("geometry_msgs/msg/PoseArray", header=header(new, stamp, frame_id), poses=poses)
 
 
-def best_pose(new: MessageFactory, grasps: list[GraspResult], stamp: int, frame_id: str):
+def best_pose(new: MessageFactory, grasps: list[GraspResult], stamp: int, frame_id: str, approach: str = "camera"):
     """``geometry_msgs/msg/PoseStamped`` of the best placed grasp, or None where none has a pose."""
-    grasps = placed(grasps)
+    grasps = placed(grasps, approach)
     if not grasps:
         return None
     return new("geometry_msgs/msg/PoseStamped", header=header(new, stamp, frame_id),
-               pose=_pose(new, grasps[0].camera.position, grasps[0].camera.quaternion))
+               pose=_pose(new, *gripper_pose(grasps[0], approach)[:2]))
 
 
 def gripper_lines(opening: float, jaw: float) -> list[tuple[float, float, float]]:
@@ -121,19 +140,18 @@ def gripper_lines(opening: float, jaw: float) -> list[tuple[float, float, float]
             (half_o, -half_j, 0.0), (half_o, half_j, 0.0)]
 
 
-def marker_array(new: MessageFactory, grasps: list[GraspResult], stamp: int, frame_id: str):
+def marker_array(new: MessageFactory, grasps: list[GraspResult], stamp: int, frame_id: str, approach: str = "camera"):
     """``visualization_msgs/msg/MarkerArray`` for RViz and Foxglove: a DELETEALL (the last frame's
     markers go), then each placed grasp's gripper as a LINE_LIST, the best in green."""
     head = header(new, stamp, frame_id)
     zero = new("builtin_interfaces/msg/Duration", sec=0, nanosec=0)
     markers = [_marker(new, head, zero, 0, action=3, pose=_pose(new, (0, 0, 0), (0, 0, 0, 1)), points=[],
                        colour=(0.0, 0.0, 0.0, 0.0))]
-    for rank, grasp in enumerate(placed(grasps)):
+    for rank, grasp in enumerate(placed(grasps, approach)):
         colour = (*BEST_COLOUR, 1.0) if rank == 0 else (*OTHER_COLOUR, 0.3 + 0.7 * float(grasp.quality))
-        points = [new("geometry_msgs/msg/Point", x=x, y=y, z=z) for x, y, z in
-                  gripper_lines(grasp.camera.opening, grasp.camera.jaw)]
-        markers.append(_marker(new, head, zero, rank, action=0,
-                               pose=_pose(new, grasp.camera.position, grasp.camera.quaternion),
+        position, quaternion, opening, jaw = gripper_pose(grasp, approach)
+        points = [new("geometry_msgs/msg/Point", x=x, y=y, z=z) for x, y, z in gripper_lines(opening, jaw)]
+        markers.append(_marker(new, head, zero, rank, action=0, pose=_pose(new, position, quaternion),
                                points=points, colour=colour))
     return new("visualization_msgs/msg/MarkerArray", markers=markers)
 

@@ -27,7 +27,7 @@ from grasp.camera import CameraModel, Intrinsics, camera_pose_to_base
 from grasp.imageio import encode_image, encode_rgb
 from grasp.rectangle import Grasp
 from grasp.overlay import draw_grasps
-from service.schemas import BasePose, GraspResponse, GraspResult, parse_transform
+from service.schemas import GraspResponse, GraspResult, parse_transform
 
 API_KEY_HEADER = "X-API-Key"
 DEFAULT_TIMEOUT = 30.0
@@ -163,9 +163,9 @@ def with_camera_model(response: GraspResponse, camera: CameraModel | None, camer
         if grasp.camera is not None:
             position = camera.point(grasp.x, grasp.y, grasp.camera.depth)
             update = {"camera": grasp.camera.model_copy(update={"position": list(position)})}
-            if camera_to_base is not None:
-                base_position, base_quaternion = camera_pose_to_base(position, grasp.camera.quaternion, transform)
-                update["base"] = BasePose(position=list(base_position), quaternion=list(base_quaternion))
+            if camera_to_base is not None and grasp.base is not None:  # orientations stay the service's
+                base_position, _ = camera_pose_to_base(position, grasp.camera.quaternion, transform)
+                update["base"] = grasp.base.model_copy(update={"position": list(base_position)})
             grasp = grasp.model_copy(update=update)
         grasps.append(grasp)
     return response.model_copy(update={"grasps": grasps})

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera
-from grasp.checks import CheckedGrasp, GraspChecks, Gripper, rank_grasps
+from grasp.camera import Intrinsics, camera_pose_to_base, grasp_in_camera, grasp_on_table
+from grasp.checks import CheckedGrasp, GraspChecks, Gripper, SupportPlane, fit_support, rank_grasps
 from grasp.constants import CROP_SIZE
 from grasp.rectangle import Grasp
 from grasp.region import object_region
@@ -25,7 +25,7 @@ from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decod
 from service.runner import (TRAINING_PIXELS_PER_METRE, GraspRunner, Prediction, Roi, auto_size, network_shape,
                             padded)
 from service.schemas import (MAX_SIZE, BasePose, CameraPose, GraspCheckResults, GraspOptions, GraspResponse,
-                             GraspResult, MapsResult, ModelSummary, Timing)
+                             GraspResult, MapsResult, ModelSummary, TablePose, Timing)
 
 CHECK_CANDIDATES = 10  # grasps the checks choose from (top_k where that is more)
 
@@ -49,32 +49,50 @@ def intrinsics_of(options: GraspOptions) -> Intrinsics | None:
     return Intrinsics(options.fx, options.fy, options.cx, options.cy) if options.has_intrinsics else None
 
 
-def _poses(grasp, depth: np.ndarray, options: GraspOptions) -> tuple[CameraPose | None, BasePose | None]:
-    """The grasp in the camera frame (with intrinsics) and the base frame (with camera_to_base);
-    None where there is no valid depth near the grasp's centre."""
+@dataclass
+class Poses:
+    """A grasp's poses; each None where it cannot be had (no intrinsics, no support plane, no
+    camera_to_base, no valid depth near the grasp's centre)."""
+
+    camera: CameraPose | None = None
+    table: TablePose | None = None
+    base: BasePose | None = None
+
+
+def _poses(grasp, depth: np.ndarray, options: GraspOptions, plane: SupportPlane | None) -> Poses:
     if not options.has_intrinsics:
-        return None, None
-    pose = grasp_in_camera(grasp, depth, intrinsics_of(options))
+        return Poses()
+    intrinsics = intrinsics_of(options)
+    pose = grasp_in_camera(grasp, depth, intrinsics)
     if pose is None:
-        return None, None
-    camera = CameraPose(position=list(pose.position), yaw=pose.yaw, quaternion=list(pose.quaternion),
-                        opening=pose.opening_m, jaw=pose.jaw_m, depth=pose.depth_m)
+        return Poses()
+    poses = Poses(camera=CameraPose(position=list(pose.position), yaw=pose.yaw, quaternion=list(pose.quaternion),
+                                    opening=pose.opening_m, jaw=pose.jaw_m, depth=pose.depth_m))
+    on_table = None if plane is None else grasp_on_table(grasp, pose.position, intrinsics,
+                                                         plane.in_camera(intrinsics)[0])
+    if on_table is not None:
+        poses.table = TablePose(quaternion=list(on_table.quaternion), opening=on_table.opening_m,
+                                jaw=on_table.jaw_m, normal=list(on_table.normal), tilt=on_table.tilt_deg)
     transform = options.transform
-    if transform is None:
-        return camera, None
-    position, quaternion = camera_pose_to_base(pose.position, pose.quaternion, transform)
-    return camera, BasePose(position=list(position), quaternion=list(quaternion))
+    if transform is not None:
+        position, quaternion = camera_pose_to_base(pose.position, pose.quaternion, transform)
+        table_quaternion = None if on_table is None else camera_pose_to_base(pose.position, on_table.quaternion,
+                                                                             transform)[1]
+        poses.base = BasePose(position=list(position), quaternion=list(quaternion),
+                              table_quaternion=None if table_quaternion is None else list(table_quaternion))
+    return poses
 
 
 @dataclass
 class CheckedPrediction:
     """The runner's prediction, its grasps re-ranked by the checks (``checks`` None where they are off)
-    and cut to top_k, and the ROI and network size used."""
+    and cut to top_k, the ROI and network size used, and the support plane the checks fitted."""
 
     prediction: Prediction
     grasps: list[tuple[Grasp, GraspChecks | None]]
     roi: Roi
     size: int
+    plane: SupportPlane | None = None
 
 
 def network_size(options: GraspOptions, roi: Roi, depth: np.ndarray) -> int:
@@ -129,21 +147,26 @@ def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opt
                                 rotations=options.rotations)
     prediction.timing_ms["preprocess"] += choosing_ms
     start = time.perf_counter()
+    plane = None
     if options.checks:
+        bounds = tuple(roi.as_list())
+        plane = fit_support(depth, bounds)
         ranked: list[CheckedGrasp] = rank_grasps(prediction.grasps, depth, options.gripper(gripper),
-                                                 intrinsics_of(options), bounds=tuple(roi.as_list()))
+                                                 intrinsics_of(options), bounds=bounds, plane=plane)
         grasps = [(c.grasp, c.checks) for c in ranked]
     else:
         grasps = [(g, None) for g in prediction.grasps]
     prediction.timing_ms["postprocess"] += (time.perf_counter() - start) * 1000
-    return CheckedPrediction(prediction, grasps[:options.top_k], roi, size)
+    return CheckedPrediction(prediction, grasps[:options.top_k], roi, size, plane)
 
 
-def _result(grasp: Grasp, checks: GraspChecks | None, depth: np.ndarray, options: GraspOptions) -> GraspResult:
-    camera, base = _poses(grasp, depth, options)
+def _result(grasp: Grasp, checks: GraspChecks | None, depth: np.ndarray, options: GraspOptions,
+            plane: SupportPlane | None) -> GraspResult:
+    poses = _poses(grasp, depth, options, plane)
     return GraspResult(
         x=grasp.x, y=grasp.y, angle=grasp.angle, length=grasp.length, width=grasp.width,
-        quality=grasp.quality, corners=grasp.corners().tolist(), camera=camera, base=base,
+        quality=grasp.quality, corners=grasp.corners().tolist(), camera=poses.camera, table=poses.table,
+        base=poses.base,
         checks=None if checks is None else GraspCheckResults(**checks.as_dict()),
         checked_ok=None if checks is None else checks.passed,
     )
@@ -185,7 +208,7 @@ def grasp_response(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opti
     checked = predict_checked(runner, rgb, depth, options, gripper or Gripper())
     prediction = checked.prediction
     post_start = time.perf_counter()
-    results = [_result(grasp, checks, depth, options) for grasp, checks in checked.grasps]
+    results = [_result(grasp, checks, depth, options, checked.plane) for grasp, checks in checked.grasps]
     maps = maps_result(prediction) if prediction.maps is not None else None
     timing = dict(prediction.timing_ms)
     timing["postprocess"] += (time.perf_counter() - post_start) * 1000

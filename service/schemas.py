@@ -255,9 +255,26 @@ class CameraPose(BaseModel):
     depth: float = Field(description="The robust depth (metres) the position was computed from.")
 
 
+class TablePose(BaseModel):
+    """The grasp taken from above the table (the support plane the checks fitted), optical frame."""
+
+    quaternion: list[float] = Field(description="Orientation x, y, z, w: z along -normal (the approach, down onto "
+                                                "the table), x the opening direction in the table's plane. "
+                                                "camera.quaternion turns about the optical axis instead, which is "
+                                                "the approach only for a camera looking straight down.")
+    opening: float = Field(description="Gripper opening in metres, measured where the rays through the opening "
+                                       "line's ends meet the plane through the grasp's centre parallel to the "
+                                       "table (camera.opening, length * z / fx, is short by up to the cosine of "
+                                       "the tilt for an opening along it).")
+    jaw: float = Field(description="Jaw size in metres, measured the same way.")
+    normal: list[float] = Field(description="The table's unit normal, pointing at the camera.")
+    tilt: float = Field(description="Degrees between the optical axis and the normal (0: looking straight down).")
+
+
 class BasePose(BaseModel):
     position: list[float] = Field(description="x, y, z in metres in the robot's base frame.")
     quaternion: list[float] = Field(description="Orientation x, y, z, w in the robot's base frame.")
+    table_quaternion: list[float] | None = Field(None, description="table.quaternion in the robot's base frame.")
 
 
 class GraspCheckResults(BaseModel):
@@ -288,6 +305,8 @@ class GraspResult(BaseModel):
     quality: float = Field(description="Grasp quality in [0, 1].")
     corners: list[list[float]] = Field(description="The rectangle's 4 corners [x, y]; corner 0 -> 1 is the opening axis.")
     camera: CameraPose | None = Field(None, description="With intrinsics: the grasp in the camera frame.")
+    table: TablePose | None = Field(None, description="With intrinsics and a support plane (the checks fit it; null "
+                                                      "with checks=false): the grasp from above the table.")
     base: BasePose | None = Field(None, description="With camera_to_base: the grasp in the robot's base frame.")
     checks: GraspCheckResults | None = Field(None, description="The depth checks (null with checks=false).")
     checked_ok: bool | None = Field(

@@ -1,11 +1,12 @@
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from grasp.camera import (Intrinsics, camera_pose_to_base, grasp_in_camera, quaternion_from_matrix,
+from grasp.camera import (Intrinsics, camera_pose_to_base, grasp_in_camera, grasp_on_table, quaternion_from_matrix,
                           quaternion_from_yaw, robust_depth)
 from grasp.rectangle import Grasp
 
@@ -147,3 +148,71 @@ def test_rigid_transform_is_validated():
         camera_pose_to_base((0, 0, 1), (0, 0, 0, 0), good)
     with pytest.raises(ValueError, match="position"):
         camera_pose_to_base((0, 0), (0, 0, 0, 1), good)
+
+
+# ----------------------------------------------------------------- the grasp on a tilted table
+def _pixel(k, point):
+    x, y, z = point
+    return np.array([k.fx * x / z + k.cx, k.fy * y / z + k.cy])
+
+
+def _image_grasp(k, end0, end1, jaw_px):
+    """The image grasp whose opening line runs between the projections of two 3-D points."""
+    a, b = _pixel(k, end0), _pixel(k, end1)
+    dx, dy = b - a
+    centre = (a + b) / 2
+    return Grasp(float(centre[0]), float(centre[1]), math.atan2(-dy, dx), float(np.hypot(dx, dy)), jaw_px)
+
+
+def _on_plane(k, pixel, normal, offset):
+    ray = np.array([(pixel[0] - k.cx) / k.fx, (pixel[1] - k.cy) / k.fy, 1.0])
+    return ray * offset / (normal @ ray)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 30.0, 55.0])
+@pytest.mark.parametrize("direction_deg", [0.0, 50.0, 90.0])
+def test_grasp_on_table_measures_the_opening_on_the_tilted_table(tilt_deg, direction_deg):
+    # A table tilted about the camera's x axis (as a camera looking obliquely down sees it) and an
+    # opening of 8 cm on it in some direction: the pose's x axis is that direction, its z axis goes
+    # down onto the table, and the opening is the 8 cm, where length * z / fx shrinks with the tilt.
+    k = Intrinsics(600.0, 600.0, 320.0, 240.0)
+    t = math.radians(tilt_deg)
+    normal = np.array([0.0, -math.sin(t), -math.cos(t)])  # pointing at the camera
+    centre = np.array([0.03, 0.02, 0.7])
+    offset = float(normal @ centre)
+    # Two unit directions in the table's plane, then one of them turned by direction_deg.
+    first = np.cross(normal, [0.0, 1.0, 0.0]) if tilt_deg < 80 else np.array([1.0, 0, 0])
+    first /= np.linalg.norm(first)
+    second = np.cross(normal, first)
+    d = math.radians(direction_deg)
+    direction = math.cos(d) * first + math.sin(d) * second
+    grasp = _image_grasp(k, centre - 0.04 * direction, centre + 0.04 * direction, 20.0)
+    position = _on_plane(k, (grasp.x, grasp.y), normal, offset)  # the image centre's point on the table
+
+    table = grasp_on_table(grasp, position, k, normal)
+    assert table.opening_m == pytest.approx(0.08, rel=1e-9)
+    assert table.tilt_deg == pytest.approx(tilt_deg, abs=1e-9)
+    assert table.normal == pytest.approx(tuple(normal), abs=1e-12)
+    x_axis, z_axis = _rotate(table.quaternion, [1, 0, 0]), _rotate(table.quaternion, [0, 0, 1])
+    assert abs(x_axis @ direction) == pytest.approx(1.0, abs=1e-9)
+    assert z_axis == pytest.approx(-normal, abs=1e-9)
+    pinhole = grasp_in_camera(grasp, float(position[2]), k)
+    if tilt_deg == 0:  # a camera looking straight down: the same pose as about the optical axis
+        assert table.quaternion == pytest.approx(pinhole.quaternion, abs=1e-9)
+        assert table.jaw_m == pytest.approx(pinhole.jaw_m, rel=1e-9)
+    elif direction_deg == 90:  # along the tilt: foreshortened in the image
+        assert pinhole.opening_m < 0.08 * math.cos(t) * 1.1
+    # The normal may be given either way round.
+    assert grasp_on_table(grasp, position, k, -normal) == table
+
+
+def test_grasp_on_table_none_where_a_ray_misses_the_plane():
+    # A floor seen edge-on (normal across the optical axis): a grasp reaching above its horizon.
+    k = Intrinsics(600.0, 600.0, 320.0, 240.0)
+    normal = np.array([0.0, -1.0, 0.0])
+    position = np.array([0.0, 0.01, 1.0])  # 1 cm below the camera's height, at 1 m
+    grasp = Grasp(320.0, 246.0, math.radians(90), 40.0, 10.0)  # from row 226 to 266: 226 is above the horizon
+    assert grasp_on_table(grasp, position, k, normal) is None
+    assert grasp_on_table(replace(grasp, angle=0.0), position, k, normal) is not None  # along the horizon
+    with pytest.raises(ValueError, match="zero length"):
+        grasp_on_table(grasp, position, k, [0.0, 0.0, 0.0])

@@ -18,7 +18,7 @@ from rosbags.rosbag2.enums import StoragePlugin  # noqa: E402
 from robot import cli  # noqa: E402
 from robot.bag import FramePair, pair_frames  # noqa: E402
 from robot.node import PARAMETERS, detection_options  # noqa: E402
-from robot.ros_messages import colour_image, depth_image, gripper_lines  # noqa: E402
+from robot.ros_messages import colour_image, depth_image, gripper_lines, placed  # noqa: E402
 from service.schemas import GraspOptions  # noqa: E402
 from tests.support.rosbag import (FRAME_ID, T, TYPESTORE, frames, image_message, read_output,  # noqa: E402, F401
                                   write_bag)
@@ -72,6 +72,29 @@ def test_bag_takes_the_roi_and_size_of_cffgn_predict(frames, tmp_path, capsys):
     expected = predicted_poses(frames[0], capsys, *options)
     assert expected != predicted_poses(frames[0], capsys)  # the options change the answer
     np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
+def test_bag_with_the_table_approach_has_the_table_poses_of_cffgn_predict(frames, tmp_path, capsys):
+    write_bag(tmp_path / "in", frames[:1], StoragePlugin.SQLITE3)
+    code = cli.main(["bag", str(tmp_path / "in"), str(tmp_path / "out"), "--color", "/camera/color/image_raw",
+                     "--depth", "/camera/aligned_depth_to_color/image_raw", "--info", "/camera/color/camera_info",
+                     "--top-k", "3", "--approach", "table"])
+    assert code == 0, capsys.readouterr().err
+    capsys.readouterr()
+    written = read_output(tmp_path / "out")
+    poses, markers = written["/cffgn/grasps"][0].poses, written["/cffgn/markers"][0].markers
+    code = cli.main(["predict", str(frames[0]["rgb_file"]), str(frames[0]["depth_file"]), "--camera-info",
+                     str(frames[0]["meta_file"]), "--top-k", "3", "--json"])
+    grasps = [g for g in json.loads(capsys.readouterr().out)["grasps"] if g["table"]]
+    assert code == 0 and grasps, "predict gave no grasp with a table pose"
+    got = [[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+            p.orientation.w] for p in poses]
+    np.testing.assert_allclose(got, [g["camera"]["position"] + g["table"]["quaternion"] for g in grasps], atol=1e-6)
+    assert got[0][3:] != pytest.approx(grasps[0]["camera"]["quaternion"], abs=1e-3)  # the camera looks obliquely
+    opening_line = markers[1].points[:2]
+    assert math.dist(*([q.x, q.y, q.z] for q in opening_line)) == pytest.approx(grasps[0]["table"]["opening"])
+    with pytest.raises(ValueError, match="approach must be one of camera, table"):
+        placed([], "sideways")
 
 
 def test_bag_with_a_missing_topic_says_which(frames, tmp_path, capsys):

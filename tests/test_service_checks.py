@@ -123,6 +123,50 @@ def test_a_grasp_wider_than_the_gripper_is_narrowed_and_the_fingers_decide(clien
     assert pixels["length"] == pytest.approx(30, abs=0.5) and pixels["checks"]["opening"] is None
 
 
+def _rotated(quaternion, vector):
+    x, y, z, w = quaternion
+    q = np.array([x, y, z])
+    v = np.asarray(vector, float)
+    return v + 2 * w * np.cross(q, v) + 2 * np.cross(q, np.cross(q, v))
+
+
+def test_the_table_pose_comes_down_along_the_tilted_tables_normal(client):
+    """A camera 0.8 m from a table tilted 40 degrees from its optical axis (about its x axis, as a
+    camera looking obliquely down sees it), a disc 3 cm up: the table pose's z axis runs along the
+    fitted normal into the table, its x axis lies in the table's plane, and its opening (along 30
+    degrees in the image, partly along the tilt) is longer than length * z / fx."""
+    k = {"fx": 600.0, "fy": 600.0, "cx": 320.0, "cy": 240.0}
+    tilt = math.radians(40)
+    rows, cols = np.mgrid[:480, :640]
+    rays_dot_normal = ((rows - k["cy"]) / k["fy"]) * math.sin(tilt) + math.cos(tilt)
+    depth = (0.8 / rays_dot_normal).astype(np.float32)
+    rgb = np.full((480, 640, 3), 30, np.uint8)
+    cv2.circle(rgb, (320, 240), 9, (150, 150, 150), -1)
+    disc = np.zeros((480, 640), np.uint8)
+    cv2.circle(disc, (320, 240), 9, 1, -1)
+    depth[disc > 0] -= 0.03
+    turn = [0, -1, 0, 0.1, 1, 0, 0, 0.2, 0, 0, 1, 0.3, 0, 0, 0, 1]  # a quarter turn about z, then moved
+    grasp = post(client, rgb, depth, roi=FULL, size=640, top_k=1, camera_to_base=",".join(map(str, turn)),
+                 **k).json()["grasps"][0]
+    table = grasp["table"]
+    expected_normal = -np.array([0.0, math.sin(tilt), math.cos(tilt)])  # pointing at the camera
+    assert table["tilt"] == pytest.approx(40, abs=0.5)
+    assert np.array(table["normal"]) == pytest.approx(expected_normal, abs=0.01)
+    assert _rotated(table["quaternion"], [0, 0, 1]) == pytest.approx(-expected_normal, abs=0.01)
+    assert abs(_rotated(table["quaternion"], [1, 0, 0]) @ expected_normal) < 0.01
+    assert table["opening"] > grasp["camera"]["opening"] * 1.05
+    assert table["jaw"] > 0
+    # In the base frame: the same orientation turned by the transform's quarter turn about z.
+    quarter = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
+    for axis in ([1, 0, 0], [0, 0, 1]):
+        assert _rotated(grasp["base"]["table_quaternion"], axis) == pytest.approx(
+            _rotated(quarter, _rotated(table["quaternion"], axis)), abs=1e-9)
+    # Without the checks there is no support plane, without intrinsics no metres: no table pose.
+    assert post(client, rgb, depth, roi=FULL, size=640, checks="false", **k).json()["grasps"][0]["table"] is None
+    unplaced = post(client, rgb, depth, roi=FULL, size=640).json()["grasps"][0]
+    assert unplaced["table"] is None and unplaced["camera"] is None
+
+
 @pytest.mark.parametrize("name", ["gripper_max_opening", "gripper_finger_width", "gripper_finger_depth"])
 @pytest.mark.parametrize("value", ["0", "-0.02", "nan", "inf", "7", "wide"])
 def test_bad_gripper_values_are_a_clear_422(client, blocked_scene, name, value):
