@@ -308,6 +308,9 @@ def describe(response: GraspResponse) -> str:
                 f"length={g.length:.1f} px quality={g.quality:.3f}")
         if g.camera:
             line += " camera xyz=" + ",".join(f"{v:.4f}" for v in g.camera.position)
+            line += f" opening={g.camera.opening:.4f} m"
+        if g.table:
+            line += f" on the table (tilt {g.table.tilt:.0f} deg): opening={g.table.opening:.4f} m"
         if g.base:
             line += " base xyz=" + ",".join(f"{v:.4f}" for v in g.base.position)
         lines.append(line)

@@ -91,7 +91,7 @@ def test_command_line_client_prints_and_draws(server, tmp_path, capsys):
     assert code == 0, out
     assert "1 grasp(s) from controlled-test-model" in out
     assert "x=330" in out or "x=329" in out
-    assert "camera xyz=" in out
+    assert "camera xyz=" in out and "on the table (tilt 0 deg): opening=" in out  # a level table
     drawn = cv2.imread(str(overlay))
     original = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     changed = np.any(drawn != original, axis=2)
