@@ -14,8 +14,9 @@ own resolution and at size=auto, which is what POST /grasp does by default with 
 ``--resample F`` first resamples every frame (and its intrinsics) as a camera of F times the
 resolution would see it: what a fixed size costs on another camera.
 A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
-least 5 mm above the support plane fitted to the frame), its opening is one the gripper has, and
-both fingers can go down beside the object (``grasp.checks``). With the checks on, the ranker uses
+least 5 mm above the support plane fitted to the frame), its opening is one the gripper has (the
+camera pose's, or with ``--approach table`` the opening on the table, as POST /grasp's ``approach``),
+and both fingers can go down beside the object (``grasp.checks``). With the checks on, the ranker uses
 the same depth tests as this judge, so only the mask part is an independent measurement: it is
 reported on its own for the frames that have masks.
 
@@ -43,7 +44,7 @@ import cv2
 import numpy as np
 
 from grasp.camera import Intrinsics
-from grasp.checks import Gripper, check_grasp, fit_support
+from grasp.checks import APPROACHES, Gripper, check_grasp, fit_support
 from grasp.constants import CROP_SIZE
 from grasp.imageio import read_depth
 from grasp.metric import grasp_success
@@ -119,11 +120,12 @@ class Verdict:
         return "sound" if self.sound else f"not sound ({', '.join(self.failed)})"
 
 
-def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
-    """Is the top grasp physically sound? (see the module docstring)"""
+def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper, approach: str = "camera") -> Verdict:
+    """Is the top grasp physically sound? (see the module docstring; ``approach``: the pose whose
+    opening must fit the gripper, ``grasp.checks.APPROACHES``)"""
     if grasp is None:
         return Verdict(False, frame.mask is not None, ("no grasp",))
-    checks = check_grasp(grasp, frame.depth, gripper, fit_support(frame.depth), frame.intrinsics)
+    checks = check_grasp(grasp, frame.depth, gripper, fit_support(frame.depth), frame.intrinsics, approach=approach)
     if frame.mask is not None:
         r, c = int(round(grasp.y)), int(round(grasp.x))
         inside = 0 <= r < frame.mask.shape[0] and 0 <= c < frame.mask.shape[1]
@@ -136,13 +138,14 @@ def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper) -> Verdict:
     return Verdict(on_object, frame.mask is not None, failed)
 
 
-def frame_options(frame: Frame, view: str, checks: bool, rotations: int | str = 1) -> GraspOptions:
+def frame_options(frame: Frame, view: str, checks: bool, rotations: int | str = 1,
+                  approach: str = "camera") -> GraspOptions:
     height, width = frame.depth.shape
     window = dict(VIEWS[view])
     if window.get("roi") == WHOLE_FRAME:
         window["roi"] = f"0,0,{width},{height}"
     k = frame.intrinsics
-    return GraspOptions(**window, top_k=1, maps="none", checks=checks, rotations=rotations,
+    return GraspOptions(**window, top_k=1, maps="none", checks=checks, rotations=rotations, approach=approach,
                         fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
 
 
@@ -152,26 +155,27 @@ def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: G
 
 
 def candidates_passing(runner: GraspRunner, frame: Frame, view: str, gripper: Gripper,
-                       rotations: int | str = 1) -> int:
+                       rotations: int | str = 1, approach: str = "camera") -> int:
     """How many of the checked candidates pass every check (0: the checks can only fall back on Q)."""
-    options = frame_options(frame, view, True, rotations).model_copy(update={"top_k": CHECK_CANDIDATES})
+    options = frame_options(frame, view, True, rotations, approach).model_copy(update={"top_k": CHECK_CANDIDATES})
     result = predict_checked(runner, frame.rgb, frame.depth, options, gripper)
     return sum(checks.passed for _, checks in result.grasps)
 
 
 def run_realcam(runner: GraspRunner, frames: list[Frame], gripper: Gripper,
-                rotations: int | str = 1) -> tuple[dict, dict]:
+                rotations: int | str = 1, approach: str = "camera") -> tuple[dict, dict]:
     """``{(view, checks): [(grasp, verdict, network size) per frame]}`` and
-    ``{view: [candidates passing every check, per frame]}``."""
+    ``{view: [candidates passing every check, per frame]}``; ``approach``: the service's and the judge's."""
     results, passing = {}, {}
     for view in VIEWS:
         for checks in (False, True):
             rows = []
             for frame in frames:
-                grasp, used = top_grasp(runner, frame.rgb, frame.depth, frame_options(frame, view, checks, rotations), gripper)
-                rows.append((grasp, judge(grasp, frame, gripper), used))
+                options = frame_options(frame, view, checks, rotations, approach)
+                grasp, used = top_grasp(runner, frame.rgb, frame.depth, options, gripper)
+                rows.append((grasp, judge(grasp, frame, gripper, approach), used))
             results[view, checks] = rows
-        passing[view] = [candidates_passing(runner, frame, view, gripper, rotations) for frame in frames]
+        passing[view] = [candidates_passing(runner, frame, view, gripper, rotations, approach) for frame in frames]
     return results, passing
 
 
@@ -269,6 +273,9 @@ def main(argv=None) -> int:
     parser.add_argument("--rotations", choices=[*map(str, ROTATION_CHOICES), "auto"], default="auto",
                         help="average the maps over this many quarter turns of the input, or auto (POST /grasp's "
                              "rotations and its default: 4 for network inputs up to 256 x 256 pixels)")
+    parser.add_argument("--approach", choices=APPROACHES, default="camera",
+                        help="the pose whose opening the service's checks and this judge hold to the gripper: "
+                             "about the optical axis (camera, POST /grasp's default) or down onto the table (table)")
     args = parser.parse_args(argv)
     samples = os.environ.get(SAMPLE_ENV)
     if args.root is None or args.cornell is None:
@@ -288,9 +295,9 @@ def main(argv=None) -> int:
     runner.warm_up()
     gripper = Gripper()
     frames = [resampled(f, args.resample) if args.resample != 1 else f for f in read_frames(args.root)]
-    realcam, passing = run_realcam(runner, frames, gripper, args.rotations)
+    realcam, passing = run_realcam(runner, frames, gripper, args.rotations, args.approach)
     print(f"## Real camera frames ({len(frames)}, {args.root}{f', resampled x {args.resample}' if args.resample != 1 else ''}), "
-          f"model {args.model}, rotations {args.rotations}\n")
+          f"model {args.model}, rotations {args.rotations}, approach {args.approach}\n")
     print(realcam_table(realcam, passing))
     unsound = [f"{frame.name}: {verdict.why()}" for frame, (_, verdict, _) in zip(frames, realcam[args.sheet_view, True])
                if not verdict.sound]

@@ -19,9 +19,14 @@ The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
 * ``on_object``: the centre stands at least ``OBJECT_MIN_HEIGHT`` above the support and neither
   finger hangs beyond the support's edge (``EDGE_DROP`` below it: the centre is then the table's
   own rim) (``None`` without a support plane);
-* ``opening``: the opening ``length * z / fx`` is in ``(0, max_opening]`` (``None`` without
-  intrinsics: pixels cannot be turned into metres); ``rank_grasps`` first narrows wider grasps
-  to ``max_opening`` (``fitted_to_gripper``), so there it fails only where the centre has no depth;
+* ``opening``: the opening in metres is in ``(0, max_opening]`` (``None`` without intrinsics:
+  pixels cannot be turned into metres); ``rank_grasps`` first narrows wider grasps to
+  ``max_opening`` (``fitted_to_gripper``), so there it fails only where the centre has no depth.
+  For the ``approach`` of the camera-frame pose (``"camera"``, a rotation about the optical axis)
+  the opening is ``length * z / fx``; for the pose from above the table (``"table"``) it is
+  measured in the plane through the object's top parallel to the support
+  (``grasp.camera.grasp_on_table``), longer by up to ``1 / cos(tilt)`` for an opening along the
+  camera's tilt (``length * z / fx`` where there is no support plane);
 * ``fingers_clear``: at both ends of the opening axis, over a finger footprint (``finger_thickness``
   along the axis, ``finger_width`` across it), the surface is low enough for the fingertips to go
   down to ``finger_depth`` below the object's top at the centre (or to just above the support where
@@ -42,7 +47,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
-from grasp.camera import Intrinsics, robust_depth
+from grasp.camera import Intrinsics, grasp_on_table, robust_depth
 from grasp.inputs import hole_mask
 from grasp.rectangle import Grasp
 
@@ -71,6 +76,7 @@ TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
 FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
 BLOCKED_FRACTION = 0.1       # a footprint is blocked when more of its valid pixels than this stand too high
 MAX_FOOTPRINT_PX = 1e6       # a finger footprint side, pixels, at most
+APPROACHES = ("camera", "table")  # the pose the opening is checked for: about the optical axis, or onto the table
 
 
 @dataclass(frozen=True)
@@ -407,7 +413,7 @@ def _inside(grasp: Grasp, fingers: Fingers, bounds: tuple[int, int, int, int]) -
 
 def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | None,
                 intrinsics: Intrinsics | None = None,
-                bounds: tuple[int, int, int, int] | None = None) -> GraspChecks:
+                bounds: tuple[int, int, int, int] | None = None, approach: str = "camera") -> GraspChecks:
     """The checks of one grasp (pixels of ``depth``, metres) against ``plane`` from ``fit_support``."""
     d = np.asarray(depth)
     bounds = bounds or (0, 0, d.shape[1], d.shape[0])
@@ -424,15 +430,37 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
         and not any(_beyond_support(*footprint, plane) for footprint in footprints))
     opening = None
     if intrinsics is not None:
-        opening = bool(0 < grasp.length * top / intrinsics.fx <= gripper.max_opening)
+        table = plane if check_approach(approach) == "table" else None
+        opening = bool(0 < opening_metres(grasp, top, intrinsics, table) <= gripper.max_opening)
     clear = all(_finger_can_descend(*footprint, top, gripper, plane) for footprint in footprints)
     return GraspChecks(plane is not None, on_object, opening, clear, in_image)
 
 
+def check_approach(approach: str) -> str:
+    if approach not in APPROACHES:
+        raise ValueError(f"approach must be one of {', '.join(APPROACHES)}, not {approach!r}")
+    return approach
+
+
+def opening_metres(grasp: Grasp, top: float, intrinsics: Intrinsics, table: SupportPlane | None = None) -> float:
+    """The grasp's opening at the object's top (depth ``top`` at its centre): ``length * top / fx``,
+    or, given the ``table`` (the support plane), in the plane there parallel to it (where the
+    plane's rays miss that plane, ``length * top / fx`` too)."""
+    if table is not None:
+        k = intrinsics
+        centre = ((grasp.x - k.cx) * top / k.fx, (grasp.y - k.cy) * top / k.fy, top)
+        on_table = grasp_on_table(grasp, centre, k, table.in_camera(k)[0])
+        if on_table is not None:
+            return on_table.opening_m
+    return grasp.length * top / intrinsics.fx
+
+
 # ----------------------------------------------------------------- ranking
-def fitted_to_gripper(grasp: Grasp, depth, gripper: Gripper, intrinsics: Intrinsics | None) -> Grasp:
+def fitted_to_gripper(grasp: Grasp, depth, gripper: Gripper, intrinsics: Intrinsics | None,
+                      table: SupportPlane | None = None) -> Grasp:
     """``grasp`` narrowed to the gripper's ``max_opening`` where it opens wider (with intrinsics and
-    depth at its centre; else as it is), its jaw in proportion.
+    depth at its centre; else as it is), its jaw in proportion; the opening as ``opening_metres``
+    measures it (on the ``table``'s plane where one is given).
 
     The network's openings run wide of the objects (about 1.2 x the labelled ones on Cornell), and
     an opening the gripper lacks is no reason to drop a grasp: the gripper opens as far as it can
@@ -442,25 +470,35 @@ def fitted_to_gripper(grasp: Grasp, depth, gripper: Gripper, intrinsics: Intrins
     top = robust_depth(np.asarray(depth), grasp.x, grasp.y)
     if top is None:
         return grasp
-    opening = grasp.length * top / intrinsics.fx
+    opening = opening_metres(grasp, top, intrinsics, table)
     if opening <= gripper.max_opening:
         return grasp
-    factor = gripper.max_opening / opening * (1 - 1e-9)  # strictly inside: the opening check compares <=
-    return replace(grasp, length=grasp.length * factor, width=grasp.width * factor)
+    # Just inside, as the check compares <=. On the table's plane the opening is not proportional to
+    # the length in pixels (perspective): proportional steps converge on it in two or three.
+    target = gripper.max_opening * (1 - 1e-7)
+    for _ in range(10):
+        factor = target / opening
+        grasp = replace(grasp, length=grasp.length * factor, width=grasp.width * factor)
+        opening = opening_metres(grasp, top, intrinsics, table)
+        if abs(opening - target) <= 1e-7 * target:
+            break
+    return grasp
 
 
 def rank_grasps(grasps, depth, gripper: Gripper, intrinsics: Intrinsics | None = None,
                 bounds: tuple[int, int, int, int] | None = None,
-                plane: SupportPlane | None = None) -> list[CheckedGrasp]:
+                plane: SupportPlane | None = None, approach: str = "camera") -> list[CheckedGrasp]:
     """``grasps`` fitted to the gripper (``fitted_to_gripper``) and re-ranked: those passing every
-    check first, then the rest, each group by quality.
+    check first, then the rest, each group by quality. ``approach``: the pose whose opening is
+    checked (``APPROACHES``, the module docstring).
 
     The support plane is fitted inside ``bounds`` unless one is given.
     """
     d = np.asarray(depth)
     if plane is None:
         plane = fit_support(d, bounds)
-    fitted = [fitted_to_gripper(g, d, gripper, intrinsics) for g in grasps]
-    checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds)) for g in fitted]
+    table = plane if check_approach(approach) == "table" else None
+    fitted = [fitted_to_gripper(g, d, gripper, intrinsics, table) for g in grasps]
+    checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds, approach)) for g in fitted]
     # Stable sort: equal qualities keep the network's order.
     return sorted(checked, key=lambda c: (not c.checks.passed, -c.grasp.quality))

@@ -18,8 +18,9 @@ from rosbags.rosbag2 import Reader, Writer
 from rosbags.rosbag2.enums import StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 
-from robot.ros_messages import (GRASPS_TOPIC, MARKERS_TOPIC, camera_model, check_approach, detect_frame, marker_array,
-                                 pose_array, rosbags_factory, stamp_ns)
+from grasp.checks import check_approach
+from robot.ros_messages import (GRASPS_TOPIC, MARKERS_TOPIC, camera_model, detect_frame, marker_array, pose_array,
+                                 rosbags_factory, stamp_ns)
 from service.errors import ServiceError
 
 TOPIC_TYPES = {"color": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image", "info": "sensor_msgs/msg/CameraInfo"}
@@ -140,7 +141,7 @@ def detect_bag(source: Path, target: Path, detector, color: str, depth: str, inf
                 camera, info_frame = cameras[pair.info_stamp]
                 try:
                     grasps = detect_frame(detector, colour_msg, depth_msg, camera, depth_scale, roi=roi,
-                                          top_k=top_k, size=size, rotations=rotations).grasps
+                                          top_k=top_k, size=size, rotations=rotations, approach=approach).grasps
                 except ServiceError as error:  # this frame only: it gets an empty PoseArray
                     grasps = []
                     rejected.append(f"{pair.colour_stamp}: {error.code}: {error.detail}")

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from grasp.camera import CameraModel, Intrinsics
-from robot.ros_messages import APPROACHES
+from grasp.checks import APPROACHES
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEPTH_SUFFIXES = (".png", ".tiff", ".tif", ".npy")
@@ -117,7 +117,7 @@ def predict(args) -> int:
         folder, pairs = None, [(args.rgb, args.depth)]
     detector = _detector(args.model)
     params = {"size": args.size, "rotations": args.rotations, "depth_scale": args.depth_scale,
-              "checks": args.checks,
+              "checks": args.checks, "approach": args.approach,
               "maps": "float16-base64" if args.maps else "none"}
     if folder is not None:
         from tqdm import tqdm
@@ -200,6 +200,11 @@ def _model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", help=SIZE_HELP)
     parser.add_argument("--rotations", help="4: average the network over the ROI's four quarter turns, 1: one "
                                             "pass, auto (default): 4 for inputs up to 256 x 256 pixels")
+    parser.add_argument("--approach", choices=APPROACHES, default="camera",
+                        help="the pose the gripper checks judge the opening for: the optical axis (camera, "
+                             "default) or down along the fitted table's normal (table: for a camera that looks "
+                             "obliquely down); cffgn bag also writes that pose (grasps without a fitted table "
+                             "left out)")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -248,10 +253,6 @@ def parser() -> argparse.ArgumentParser:
                             help="largest stamp difference between colour and depth (default 20)")
     bag_parser.add_argument("--depth-scale", type=float, default=0.001,
                             help="metres per unit of 16UC1 depth (default 0.001: millimetres)")
-    bag_parser.add_argument("--approach", choices=APPROACHES, default="camera",
-                            help="the poses' z axis: the optical axis (camera, default) or the fitted table's "
-                                 "normal, down onto it (table: for a camera that looks obliquely down; grasps "
-                                 "without a fitted table are left out)")
     bag_parser.set_defaults(run=bag)
     return top
 

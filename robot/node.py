@@ -14,8 +14,9 @@ from __future__ import annotations
 import importlib
 import sys
 
-from robot.ros_messages import (BEST_GRASP_TOPIC, GRASPS_TOPIC, MARKERS_TOPIC, best_pose, camera_model, check_approach,
-                                detect_frame, marker_array, pose_array, stamp_ns)
+from grasp.checks import check_approach
+from robot.ros_messages import (BEST_GRASP_TOPIC, GRASPS_TOPIC, MARKERS_TOPIC, best_pose, camera_model, detect_frame,
+                                marker_array, pose_array, stamp_ns)
 
 # Parameter -> default. 0 / "" keep the service's own default (CFFGN_* environment variables).
 PARAMETERS = {
@@ -63,7 +64,8 @@ def _choice(value) -> int | str:
 def detection_options(values: dict) -> dict:
     """The node's parameters as ``Detector.detect`` options."""
     options = {"top_k": int(values["top_k"]), "size": _choice(values["size"]), "checks": bool(values["checks"]),
-               "rotations": _choice(values["rotations"]), "roi": values["roi"] or None}
+               "rotations": _choice(values["rotations"]), "roi": values["roi"] or None,
+               "approach": values["approach"]}
     options.update({name: float(values[name]) for name in GRIPPER if float(values[name]) > 0})
     return options
 

@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from grasp.camera import CameraModel
+from grasp.checks import check_approach
 from service.schemas import GraspResponse, GraspResult
 
 GRASPS_TOPIC = "/cffgn/grasps"        # geometry_msgs/msg/PoseArray, best first
@@ -29,8 +30,6 @@ MARKER_NAMESPACE = "cffgn"
 LINE_WIDTH_M = 0.003
 BEST_COLOUR = (0.16, 0.78, 0.24)   # RGB 0-1: the best grasp
 OTHER_COLOUR = (1.0, 0.84, 0.0)    # the others, fainter with lower quality
-
-APPROACHES = ("camera", "table")
 
 MessageFactory = Callable[..., object]
 
@@ -95,12 +94,6 @@ def _pose(new: MessageFactory, position, quaternion):
     qx, qy, qz, qw = (float(v) for v in quaternion)
     return new("geometry_msgs/msg/Pose", position=new("geometry_msgs/msg/Point", x=x, y=y, z=z),
                orientation=new("geometry_msgs/msg/Quaternion", x=qx, y=qy, z=qz, w=qw))
-
-
-def check_approach(approach: str) -> str:
-    if approach not in APPROACHES:
-        raise ValueError(f"approach must be one of {', '.join(APPROACHES)}, not {approach!r}")
-    return approach
 
 
 def placed(grasps: list[GraspResult], approach: str = "camera") -> list[GraspResult]:

@@ -152,7 +152,8 @@ def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opt
         bounds = tuple(roi.as_list())
         plane = fit_support(depth, bounds)
         ranked: list[CheckedGrasp] = rank_grasps(prediction.grasps, depth, options.gripper(gripper),
-                                                 intrinsics_of(options), bounds=bounds, plane=plane)
+                                                 intrinsics_of(options), bounds=bounds, plane=plane,
+                                                 approach=options.approach)
         grasps = [(c.grasp, c.checks) for c in ranked]
     else:
         grasps = [(g, None) for g in prediction.grasps]

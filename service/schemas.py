@@ -9,7 +9,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from grasp.camera import check_rigid_transform
-from grasp.checks import Gripper
+from grasp.checks import APPROACHES, Gripper
 from grasp.constants import CROP_SIZE, DEFAULT_DEPTH_SCALE
 from grasp.imageio import RAW_DEPTH_ENCODINGS, RAW_RGB_ENCODINGS
 from grasp.rotations import ROTATION_CHOICES
@@ -134,6 +134,12 @@ class GraspParameters(BaseModel):
     checks: bool = Field(
         True, description="Check candidate grasps against the depth and the gripper and return those that pass "
                           "first (see GraspResult.checks); false: the network's ranking alone.")
+    approach: Literal[tuple(APPROACHES)] = Field(
+        "camera", description="The pose whose opening the checks judge (needs the intrinsics): 'camera', turned "
+                              "about the optical axis (camera.opening, length * z / fx); 'table', coming down "
+                              "along the fitted table's normal (table.opening, measured in the table's plane: "
+                              "longer for an opening along a tilted camera's tilt). A grasp wider than the "
+                              "gripper is narrowed in that pose's metres.")
     gripper_max_opening: float | None = gripper_field(
         "max_opening", None, description="The gripper's largest opening, metres (default from the service's "
                                          "CFFGN_GRIPPER_MAX_OPENING; checked only with the intrinsics).")

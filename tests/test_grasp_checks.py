@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from grasp.camera import Intrinsics
-from grasp.checks import (GRIPPER_LIMITS, Gripper, check_grasp, finger_footprints, fit_support, rank_grasps)
+from grasp.checks import (GRIPPER_LIMITS, Gripper, check_grasp, finger_footprints, fit_support, opening_metres,
+                          rank_grasps)
 from grasp.rectangle import Grasp
 
 K = Intrinsics(600.0, 600.0, 320.0, 240.0)
@@ -214,6 +215,30 @@ def test_opening_is_checked_in_metres_with_intrinsics_only(box_scene):
     assert check_grasp(too_wide, box_scene, GRIPPER, plane, K).opening is False
     assert check_grasp(too_wide, box_scene, Gripper(max_opening=0.12), plane, K).opening is True
     assert check_grasp(too_wide, box_scene, GRIPPER, plane).opening is None
+
+
+def test_the_table_approach_measures_the_opening_on_the_tilted_table(tilt):
+    # 8 cm of length * z / fx along the rows (the tilt's direction) and along x: on the table tilted by
+    # 30 degrees the first is 8 / cos(30) = 9.2 cm (perspective adds a little), more than the gripper
+    # opens; across the tilt, and on a level table, 8 cm either way.
+    depth = boxes(tilt)
+    plane, z = fit_support(depth), box_top(depth)
+    along_tilt, across_tilt = grasp_px(320, 240, 90, 0.08, z), grasp_px(320, 240, 0, 0.08, z)
+    assert opening_metres(along_tilt, z, K) == pytest.approx(0.08, rel=1e-9)
+    assert opening_metres(across_tilt, z, K, plane) == pytest.approx(0.08, rel=1e-3)
+    assert opening_metres(along_tilt, z, K, plane) == pytest.approx(0.08 / math.cos(math.radians(tilt)), rel=0.02)
+    assert check_grasp(along_tilt, depth, GRIPPER, plane, K).opening
+    assert check_grasp(along_tilt, depth, GRIPPER, plane, K, approach="table").opening is (tilt == 0)
+    assert check_grasp(across_tilt, depth, GRIPPER, plane, K, approach="table").opening
+    # Ranked for the table approach, a wide grasp is narrowed to the gripper in the table's metres.
+    wide = grasp_px(320, 240, 90, 0.1, z)
+    [camera] = rank_grasps([wide], depth, GRIPPER, K)
+    [table] = rank_grasps([wide], depth, GRIPPER, K, approach="table")
+    assert opening_metres(table.grasp, z, K, plane) == pytest.approx(GRIPPER.max_opening, rel=1e-6)
+    assert table.checks.opening
+    assert (table.grasp.length < camera.grasp.length * 0.9) is (tilt > 0)
+    with pytest.raises(ValueError, match="approach must be one of camera, table"):
+        rank_grasps([wide], depth, GRIPPER, K, approach="down")
 
 
 def test_pixel_space_checks_without_intrinsics(box_scene):

@@ -50,6 +50,15 @@ def test_the_judge_says_what_made_a_grasp_unsound():
     wide = judge(Grasp(160, 120, 0.0, 150.0, 10.0, 0.9), frame, Gripper())  # 150 px at 0.72 m: 0.18 m
     assert not wide.sound and "opening" in wide.failed and "on the mask" not in wide.failed
     assert judge(None, frame, Gripper()).failed == ("no grasp",)
+    # The table tilted by 40 degrees from the optical axis: an opening along the tilt that is 8 cm
+    # facing the camera is 8 / cos(40) = 10.4 cm on the table, which the table approach holds to the gripper.
+    rows = np.mgrid[:240, :320][0]
+    tilted = (0.8 / ((rows - 120.0) / 600.0 * np.sin(np.radians(40)) + np.cos(np.radians(40)))).astype(np.float32)
+    tilted[mask] -= 0.06
+    frame = Frame("tilted box", frame.rgb, tilted, frame.intrinsics, mask)
+    along = Grasp(160, 120, np.pi / 2, 0.08 * 600.0 / float(tilted[120, 160]), 10.0, 0.9)
+    assert judge(along, frame, Gripper()).sound
+    assert judge(along, frame, Gripper(), "table").failed == ("opening",)
 
 
 def test_the_data_comes_from_the_arguments_or_the_sample_variable(monkeypatch, tmp_path, capsys):

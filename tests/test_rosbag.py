@@ -84,7 +84,7 @@ def test_bag_with_the_table_approach_has_the_table_poses_of_cffgn_predict(frames
     written = read_output(tmp_path / "out")
     poses, markers = written["/cffgn/grasps"][0].poses, written["/cffgn/markers"][0].markers
     code = cli.main(["predict", str(frames[0]["rgb_file"]), str(frames[0]["depth_file"]), "--camera-info",
-                     str(frames[0]["meta_file"]), "--top-k", "3", "--json"])
+                     str(frames[0]["meta_file"]), "--top-k", "3", "--json", "--approach", "table"])
     grasps = [g for g in json.loads(capsys.readouterr().out)["grasps"] if g["table"]]
     assert code == 0 and grasps, "predict gave no grasp with a table pose"
     got = [[p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
@@ -150,11 +150,11 @@ def test_the_node_module_imports_without_ros_and_maps_its_parameters():
     probe = "import sys, robot.node; assert 'rclpy' not in sys.modules and 'message_filters' not in sys.modules"
     assert subprocess.run([sys.executable, "-c", probe], cwd=REPO_ROOT).returncode == 0
     options = detection_options({**PARAMETERS, "roi": "100,80,300,300", "size": "224", "gripper_max_opening": 0.06,
-                                 "top_k": 2})
+                                 "top_k": 2, "approach": "table"})
     assert options == {"top_k": 2, "size": 224, "checks": True, "rotations": "auto", "roi": "100,80,300,300",
-                       "gripper_max_opening": 0.06}
+                       "gripper_max_opening": 0.06, "approach": "table"}
     assert detection_options(PARAMETERS) == {"top_k": 3, "size": "auto", "checks": True, "rotations": "auto",
-                                             "roi": "auto"}
+                                             "roi": "auto", "approach": "camera"}
     assert GraspOptions(**detection_options({**PARAMETERS, "size": "224", "rotations": "4"})).rotations == 4
     assert detection_options({**PARAMETERS, "roi": ""})["roi"] is None  # "": the service's default ROI
     assert GraspOptions(**detection_options({**PARAMETERS, "size": " 320 "})).size == 320

@@ -161,6 +161,15 @@ def test_the_table_pose_comes_down_along_the_tilted_tables_normal(client):
     for axis in ([1, 0, 0], [0, 0, 1]):
         assert _rotated(grasp["base"]["table_quaternion"], axis) == pytest.approx(
             _rotated(quarter, _rotated(table["quaternion"], axis)), abs=1e-9)
+    # approach=table: the checks judge that pose's opening, so a gripper that the camera pose's opening
+    # fits but the table's does not narrows the grasp to it, in the table's metres.
+    gripper = {"gripper_max_opening": round((grasp["camera"]["opening"] + table["opening"]) / 2, 4)}
+    as_camera = post(client, rgb, depth, roi=FULL, size=640, **gripper, **k).json()["grasps"][0]
+    as_table = post(client, rgb, depth, roi=FULL, size=640, approach="table", **gripper, **k).json()["grasps"][0]
+    assert as_camera["length"] == pytest.approx(grasp["length"]) and as_camera["checked_ok"]
+    assert as_table["table"]["opening"] == pytest.approx(gripper["gripper_max_opening"], rel=1e-6)
+    assert as_table["length"] < grasp["length"] and as_table["checks"]["opening"] is True
+    assert_parameter_error(post(client, rgb, depth, approach="down", **k), "approach")
     # Without the checks there is no support plane, without intrinsics no metres: no table pose.
     assert post(client, rgb, depth, roi=FULL, size=640, checks="false", **k).json()["grasps"][0]["table"] is None
     unplaced = post(client, rgb, depth, roi=FULL, size=640).json()["grasps"][0]
