@@ -71,7 +71,8 @@ def test_predict_with_a_distorted_camera_moves_only_the_positions(frame, tmp_pat
     camera_info = {"k": [meta["fx"], 0, meta["cx"], 0, meta["fy"], meta["cy"], 0, 0, 1], "width": 640,
                    "height": 480, "distortion_model": "plumb_bob", "d": [0.12, -0.25, 0.001, 0.0005, 0.1]}
     (tmp_path / "camera_info.json").write_text(json.dumps(camera_info))
-    args = ("predict", frame / "rgb.png", frame / "depth.tiff", "--json")
+    args = ("predict", frame / "rgb.png", frame / "depth.tiff", "--json", "--camera-to-base",
+            "0,-1,0,0.1,1,0,0,0.2,0,0,1,0.3,0,0,0,1")
     pinhole = json.loads(run(capsys, *args, "--fx", meta["fx"], "--fy", meta["fy"], "--cx", meta["cx"],
                              "--cy", meta["cy"])[1])["grasps"][0]
     distorted = json.loads(run(capsys, *args, "--camera-info", tmp_path / "camera_info.json")[1])["grasps"][0]
@@ -79,7 +80,11 @@ def test_predict_with_a_distorted_camera_moves_only_the_positions(frame, tmp_pat
     assert distorted["camera"]["position"] == pytest.approx(
         camera.point(pinhole["x"], pinhole["y"], pinhole["camera"]["depth"]), abs=1e-9)
     assert distorted["camera"]["position"] != pytest.approx(pinhole["camera"]["position"], abs=1e-5)
-    assert {k: v for k, v in distorted.items() if k != "camera"} == {k: v for k, v in pinhole.items() if k != "camera"}
+    moved = ("camera", "base")
+    assert {k: v for k, v in distorted.items() if k not in moved} == {k: v for k, v in pinhole.items() if k not in moved}
+    assert distorted["base"]["position"] != pytest.approx(pinhole["base"]["position"], abs=1e-5)
+    assert distorted["table"] and distorted["base"]["table_quaternion"] == pinhole["base"]["table_quaternion"]
+    assert distorted["base"]["quaternion"] == pytest.approx(pinhole["base"]["quaternion"], abs=1e-12)
 
 
 def test_a_folder_of_frame_pairs_gives_one_json_line_and_one_overlay_each(sample_data, tmp_path, capsys):
