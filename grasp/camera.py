@@ -376,10 +376,10 @@ def grasp_on_table(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> Ta
     points = []
     for u, v in (centre - along, centre + along, centre - across, centre + across):
         ray = np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
-        along = float(n @ ray)
-        if offset >= 0 or along >= -1e-6 * float(np.linalg.norm(ray)):
+        towards = float(n @ ray)  # negative where the ray goes down to the plane
+        if offset >= 0 or towards >= -1e-6 * float(np.linalg.norm(ray)):
             return None
-        points.append(ray * (offset / along))
+        points.append(ray * (offset / towards))
     x_axis = points[1] - points[0]
     opening = float(np.linalg.norm(x_axis))
     if opening < 1e-12:

@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
-from grasp.camera import Intrinsics, grasp_on_table, robust_depth
+from grasp.camera import Intrinsics, grasp_in_camera, grasp_on_table, robust_depth
 from grasp.inputs import hole_mask
 from grasp.rectangle import Grasp
 
@@ -411,6 +411,24 @@ def _inside(grasp: Grasp, fingers: Fingers, bounds: tuple[int, int, int, int]) -
                  & (corners[:, 1] >= y - 0.5) & (corners[:, 1] <= y + h - 0.5)).all())
 
 
+def check_approach(approach: str) -> str:
+    if approach not in APPROACHES:
+        raise ValueError(f"approach must be one of {', '.join(APPROACHES)}, not {approach!r}")
+    return approach
+
+
+def opening_metres(grasp: Grasp, top: float, intrinsics: Intrinsics, table: SupportPlane | None = None) -> float:
+    """The grasp's opening at the object's top (depth ``top`` at its centre): ``length * top / fx``,
+    or, given the ``table`` (the support plane), in the plane there parallel to it (where the
+    plane's rays miss that plane, ``length * top / fx`` too)."""
+    if table is not None:
+        centre = grasp_in_camera(grasp, top, intrinsics).position
+        on_table = grasp_on_table(grasp, centre, intrinsics, table.in_camera(intrinsics)[0])
+        if on_table is not None:
+            return on_table.opening_m
+    return grasp.length * top / intrinsics.fx
+
+
 def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | None,
                 intrinsics: Intrinsics | None = None,
                 bounds: tuple[int, int, int, int] | None = None, approach: str = "camera") -> GraspChecks:
@@ -434,25 +452,6 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
         opening = bool(0 < opening_metres(grasp, top, intrinsics, table) <= gripper.max_opening)
     clear = all(_finger_can_descend(*footprint, top, gripper, plane) for footprint in footprints)
     return GraspChecks(plane is not None, on_object, opening, clear, in_image)
-
-
-def check_approach(approach: str) -> str:
-    if approach not in APPROACHES:
-        raise ValueError(f"approach must be one of {', '.join(APPROACHES)}, not {approach!r}")
-    return approach
-
-
-def opening_metres(grasp: Grasp, top: float, intrinsics: Intrinsics, table: SupportPlane | None = None) -> float:
-    """The grasp's opening at the object's top (depth ``top`` at its centre): ``length * top / fx``,
-    or, given the ``table`` (the support plane), in the plane there parallel to it (where the
-    plane's rays miss that plane, ``length * top / fx`` too)."""
-    if table is not None:
-        k = intrinsics
-        centre = ((grasp.x - k.cx) * top / k.fx, (grasp.y - k.cy) * top / k.fy, top)
-        on_table = grasp_on_table(grasp, centre, k, table.in_camera(k)[0])
-        if on_table is not None:
-            return on_table.opening_m
-    return grasp.length * top / intrinsics.fx
 
 
 # ----------------------------------------------------------------- ranking
