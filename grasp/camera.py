@@ -346,6 +346,46 @@ class TableGrasp:
     tilt_deg: float                                # between the optical axis and the normal
 
 
+def _table_frame(position, normal) -> tuple[tuple[float, float, float], float]:
+    """The unit normal turned to point at the camera, and ``normal . position`` (negative) for it."""
+    values = [float(c) for c in np.asarray(normal, dtype=np.float64).ravel()]
+    p = [float(c) for c in np.asarray(position, dtype=np.float64).ravel()]
+    if len(values) != 3 or len(p) != 3 or not all(math.isfinite(c) for c in values + p):
+        raise ValueError("normal and position must be 3 finite numbers each")
+    norm = math.sqrt(sum(c * c for c in values))
+    if norm < 1e-9:
+        raise ValueError("normal has zero length")
+    n = tuple(c / norm for c in values)
+    offset = sum(a * b for a, b in zip(n, p))
+    return (n, offset) if offset <= 0 else (tuple(-c for c in n), -offset)
+
+
+def _on_plane(pixels, intrinsics: Intrinsics, n, offset: float) -> list[tuple[float, float, float]] | None:
+    """Where the rays through ``pixels`` meet the plane ``n . X = offset``; None where one misses it."""
+    k = intrinsics
+    points = []
+    for u, v in pixels:
+        rx, ry = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+        towards = n[0] * rx + n[1] * ry + n[2]  # negative where the ray goes down to the plane
+        if offset >= 0 or towards >= -1e-6 * math.sqrt(rx * rx + ry * ry + 1.0):
+            return None
+        t = offset / towards
+        points.append((rx * t, ry * t, t))
+    return points
+
+
+def _line_ends(grasp: Grasp, half: float, angle: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    dx, dy = half * math.cos(angle), -half * math.sin(angle)  # image y points down
+    return (grasp.x - dx, grasp.y - dy), (grasp.x + dx, grasp.y + dy)
+
+
+def table_opening(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> float | None:
+    """``grasp_on_table``'s opening alone (metres), for the checks that measure many candidates."""
+    n, offset = _table_frame(position, normal)
+    ends = _on_plane(_line_ends(grasp, grasp.length / 2, grasp.angle), intrinsics, n, offset)
+    return None if ends is None else math.dist(*ends)
+
+
 def grasp_on_table(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> TableGrasp | None:
     """The grasp as a gripper coming down onto the table (``normal``: the support plane's, optical frame).
 
@@ -358,39 +398,21 @@ def grasp_on_table(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> Ta
     """
     if not grasp.is_valid:
         raise ValueError("grasp has NaN fields")
-    n = np.asarray(normal, dtype=np.float64)
-    p = np.asarray(position, dtype=np.float64)
-    if n.shape != (3,) or p.shape != (3,) or not (np.isfinite(n).all() and np.isfinite(p).all()):
-        raise ValueError("normal and position must be 3 finite numbers each")
-    norm = float(np.linalg.norm(n))
-    if norm < 1e-9:
-        raise ValueError("normal has zero length")
-    n = n / norm
-    offset = float(n @ p)
-    if offset > 0:  # pointing away from the camera: turn it round
-        n, offset = -n, -offset
-    k = intrinsics
-    along = 0.5 * grasp.length * np.array([math.cos(grasp.angle), -math.sin(grasp.angle)])  # image y points down
-    across = 0.5 * grasp.width * np.array([math.sin(grasp.angle), math.cos(grasp.angle)])
-    centre = np.array([grasp.x, grasp.y])
-    points = []
-    for u, v in (centre - along, centre + along, centre - across, centre + across):
-        ray = np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
-        towards = float(n @ ray)  # negative where the ray goes down to the plane
-        if offset >= 0 or towards >= -1e-6 * float(np.linalg.norm(ray)):
-            return None
-        points.append(ray * (offset / towards))
-    x_axis = points[1] - points[0]
-    opening = float(np.linalg.norm(x_axis))
+    n, offset = _table_frame(position, normal)
+    opening_ends = _line_ends(grasp, grasp.length / 2, grasp.angle)
+    jaw_ends = _line_ends(grasp, grasp.width / 2, grasp.angle - math.pi / 2)
+    points = _on_plane((*opening_ends, *jaw_ends), intrinsics, n, offset)
+    if points is None:
+        return None
+    opening = math.dist(points[0], points[1])
     if opening < 1e-12:
         return None
-    x_axis /= opening
-    z_axis = -n
+    x_axis = np.subtract(points[1], points[0]) / opening
+    z_axis = -np.asarray(n)
     rotation = np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis])
-    tilt = math.degrees(math.acos(min(1.0, abs(float(n[2])))))
     return TableGrasp(quaternion=quaternion_from_matrix(rotation), opening_m=opening,
-                      jaw_m=float(np.linalg.norm(points[3] - points[2])), normal=tuple(float(c) for c in n),
-                      tilt_deg=tilt)
+                      jaw_m=math.dist(points[2], points[3]), normal=n,
+                      tilt_deg=math.degrees(math.acos(min(1.0, abs(n[2])))))
 
 
 def check_rigid_transform(transform) -> np.ndarray:

@@ -25,7 +25,7 @@ The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
   For the ``approach`` of the camera-frame pose (``"camera"``, a rotation about the optical axis)
   the opening is ``length * z / fx``; for the pose from above the table (``"table"``) it is
   measured in the plane through the object's top parallel to the support
-  (``grasp.camera.grasp_on_table``), longer by up to ``1 / cos(tilt)`` for an opening along the
+  (``grasp.camera.grasp_on_table``, ``table_opening``), longer by up to ``1 / cos(tilt)`` for an opening along the
   camera's tilt (``length * z / fx`` where there is no support plane);
 * ``fingers_clear``: at both ends of the opening axis, over a finger footprint (``finger_thickness``
   along the axis, ``finger_width`` across it), the surface is low enough for the fingertips to go
@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
-from grasp.camera import Intrinsics, grasp_in_camera, grasp_on_table, robust_depth
+from grasp.camera import Intrinsics, grasp_in_camera, robust_depth, table_opening
 from grasp.inputs import hole_mask
 from grasp.rectangle import Grasp
 
@@ -423,9 +423,9 @@ def opening_metres(grasp: Grasp, top: float, intrinsics: Intrinsics, table: Supp
     plane's rays miss that plane, ``length * top / fx`` too)."""
     if table is not None:
         centre = grasp_in_camera(grasp, top, intrinsics).position
-        on_table = grasp_on_table(grasp, centre, intrinsics, table.in_camera(intrinsics)[0])
-        if on_table is not None:
-            return on_table.opening_m
+        opening = table_opening(grasp, centre, intrinsics, table.in_camera(intrinsics)[0])
+        if opening is not None:
+            return opening
     return grasp.length * top / intrinsics.fx
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from grasp.camera import (Intrinsics, camera_pose_to_base, grasp_in_camera, grasp_on_table, quaternion_from_matrix,
-                          quaternion_from_yaw, robust_depth)
+                          quaternion_from_yaw, robust_depth, table_opening)
 from grasp.rectangle import Grasp
 
 K = Intrinsics(fx=600.0, fy=500.0, cx=320.0, cy=240.0)
@@ -191,6 +191,7 @@ def test_grasp_on_table_measures_the_opening_on_the_tilted_table(tilt_deg, direc
 
     table = grasp_on_table(grasp, position, k, normal)
     assert table.opening_m == pytest.approx(0.08, rel=1e-9)
+    assert table_opening(grasp, position, k, normal) == pytest.approx(table.opening_m, rel=1e-12)
     assert table.tilt_deg == pytest.approx(tilt_deg, abs=1e-9)
     assert table.normal == pytest.approx(tuple(normal), abs=1e-12)
     x_axis, z_axis = _rotate(table.quaternion, [1, 0, 0]), _rotate(table.quaternion, [0, 0, 1])
