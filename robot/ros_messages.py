@@ -8,7 +8,8 @@ Frames: every pose is in the colour camera's optical frame (the colour image's `
 x right, y down, z forward). Its x axis is the opening direction (from one finger to the other);
 its z axis, the approach, is the optical axis (``approach="camera"``, POST /grasp's
 ``camera.quaternion``) or the fitted table's normal, down onto the table (``approach="table"``, its
-``table.quaternion``: for a camera that looks obliquely down; grasps without one are left out).
+``table.quaternion``: for a camera that looks obliquely down; grasps without one, where no table
+was found, are left out).
 Poses are best first.
 """
 from __future__ import annotations

@@ -147,10 +147,12 @@ def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opt
                                 rotations=options.rotations)
     prediction.timing_ms["preprocess"] += choosing_ms
     start = time.perf_counter()
-    plane = None
+    bounds = tuple(roi.as_list())
+    # The checks need the support plane, and so does the pose from above the table, which
+    # approach=table asks for with the checks off too.
+    wants_table = options.approach == "table" and options.has_intrinsics
+    plane = fit_support(depth, bounds) if options.checks or wants_table else None
     if options.checks:
-        bounds = tuple(roi.as_list())
-        plane = fit_support(depth, bounds)
         ranked: list[CheckedGrasp] = rank_grasps(prediction.grasps, depth, options.gripper(gripper),
                                                  intrinsics_of(options), bounds=bounds, plane=plane,
                                                  approach=options.approach)

@@ -139,7 +139,8 @@ class GraspParameters(BaseModel):
                               "about the optical axis (camera.opening, length * z / fx); 'table', coming down "
                               "along the fitted table's normal (table.opening, measured in the table's plane: "
                               "longer for an opening along a tilted camera's tilt). A grasp wider than the "
-                              "gripper is narrowed in that pose's metres.")
+                              "gripper is narrowed in that pose's metres. With checks=false, 'table' still fits "
+                              "the table for the grasps' table poses.")
     gripper_max_opening: float | None = gripper_field(
         "max_opening", None, description="The gripper's largest opening, metres (default from the service's "
                                          "CFFGN_GRIPPER_MAX_OPENING; checked only with the intrinsics).")
@@ -311,8 +312,8 @@ class GraspResult(BaseModel):
     quality: float = Field(description="Grasp quality in [0, 1].")
     corners: list[list[float]] = Field(description="The rectangle's 4 corners [x, y]; corner 0 -> 1 is the opening axis.")
     camera: CameraPose | None = Field(None, description="With intrinsics: the grasp in the camera frame.")
-    table: TablePose | None = Field(None, description="With intrinsics and a support plane (the checks fit it; null "
-                                                      "with checks=false): the grasp from above the table.")
+    table: TablePose | None = Field(None, description="With intrinsics and a support plane (fitted with the checks on, "
+                                                      "or with approach=table): the grasp from above the table.")
     base: BasePose | None = Field(None, description="With camera_to_base: the grasp in the robot's base frame.")
     checks: GraspCheckResults | None = Field(None, description="The depth checks (null with checks=false).")
     checked_ok: bool | None = Field(

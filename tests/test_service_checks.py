@@ -170,8 +170,11 @@ def test_the_table_pose_comes_down_along_the_tilted_tables_normal(client):
     assert as_table["table"]["opening"] == pytest.approx(gripper["gripper_max_opening"], rel=1e-6)
     assert as_table["length"] < grasp["length"] and as_table["checks"]["opening"] is True
     assert_parameter_error(post(client, rgb, depth, approach="down", **k), "approach")
-    # Without the checks there is no support plane, without intrinsics no metres: no table pose.
+    # Without the checks there is no support plane (unless approach=table asks for that pose), without
+    # intrinsics no metres: no table pose.
     assert post(client, rgb, depth, roi=FULL, size=640, checks="false", **k).json()["grasps"][0]["table"] is None
+    unchecked = post(client, rgb, depth, roi=FULL, size=640, checks="false", approach="table", **k).json()["grasps"][0]
+    assert unchecked["checks"] is None and unchecked["table"]["tilt"] == pytest.approx(40, abs=0.5)
     unplaced = post(client, rgb, depth, roi=FULL, size=640).json()["grasps"][0]
     assert unplaced["table"] is None and unplaced["camera"] is None
 
