@@ -25,8 +25,9 @@ The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
   For the ``approach`` of the camera-frame pose (``"camera"``, a rotation about the optical axis)
   the opening is ``length * z / fx``; for the pose from above the table (``"table"``) it is
   measured in the plane through the object's top parallel to the support
-  (``grasp.camera.grasp_on_table``, ``table_opening``), longer by up to ``1 / cos(tilt)`` for an opening along the
-  camera's tilt (``length * z / fx`` where there is no support plane);
+  (``grasp.camera.grasp_on_table``, ``table_opening``), about ``1 / cos(tilt)`` times longer for an opening
+  along the camera's tilt, more where the rays graze the table (``length * z / fx`` where there is
+  no support plane);
 * ``fingers_clear``: at both ends of the opening axis, over a finger footprint (``finger_thickness``
   along the axis, ``finger_width`` across it), the surface is low enough for the fingertips to go
   down to ``finger_depth`` below the object's top at the centre (or to just above the support where

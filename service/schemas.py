@@ -271,8 +271,8 @@ class TablePose(BaseModel):
                                                 "the approach only for a camera looking straight down.")
     opening: float = Field(description="Gripper opening in metres, measured where the rays through the opening "
                                        "line's ends meet the plane through the grasp's centre parallel to the "
-                                       "table (camera.opening, length * z / fx, is short by up to the cosine of "
-                                       "the tilt for an opening along it).")
+                                       "table (camera.opening, length * z / fx, is about cos(tilt) of it for an "
+                                       "opening along the tilt, less where the rays graze the table).")
     jaw: float = Field(description="Jaw size in metres, measured the same way.")
     normal: list[float] = Field(description="The table's unit normal, pointing at the camera.")
     tilt: float = Field(description="Degrees between the optical axis and the normal (0: looking straight down).")
