@@ -341,7 +341,7 @@ class TableGrasp:
 
     quaternion: tuple[float, float, float, float]  # (x, y, z, w), optical frame: z the approach, x the opening
     opening_m: float                               # between the opening line's ends, on the table-parallel plane
-    jaw_m: float
+    jaw_m: float                                   # the jaw line's extent across the opening, on that plane
     normal: tuple[float, float, float]             # the table's unit normal, pointing at the camera
     tilt_deg: float                                # between the optical axis and the normal
 
@@ -409,10 +409,11 @@ def grasp_on_table(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> Ta
         return None
     x_axis = np.subtract(points[1], points[0]) / opening
     z_axis = -np.asarray(n)
-    rotation = np.column_stack([x_axis, np.cross(z_axis, x_axis), z_axis])
-    return TableGrasp(quaternion=quaternion_from_matrix(rotation), opening_m=opening,
-                      jaw_m=math.dist(points[2], points[3]), normal=n,
-                      tilt_deg=math.degrees(math.acos(min(1.0, abs(n[2])))))
+    y_axis = np.cross(z_axis, x_axis)
+    # The jaw line is square to the opening in the image, not on a tilted table: its extent along y.
+    jaw = abs(float(np.subtract(points[3], points[2]) @ y_axis))
+    return TableGrasp(quaternion=quaternion_from_matrix(np.column_stack([x_axis, y_axis, z_axis])),
+                      opening_m=opening, jaw_m=jaw, normal=n, tilt_deg=math.degrees(math.acos(min(1.0, abs(n[2])))))
 
 
 def check_rigid_transform(transform) -> np.ndarray:

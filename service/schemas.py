@@ -313,7 +313,8 @@ class GraspResult(BaseModel):
     corners: list[list[float]] = Field(description="The rectangle's 4 corners [x, y]; corner 0 -> 1 is the opening axis.")
     camera: CameraPose | None = Field(None, description="With intrinsics: the grasp in the camera frame.")
     table: TablePose | None = Field(None, description="With intrinsics and a support plane (fitted with the checks on, "
-                                                      "or with approach=table): the grasp from above the table.")
+                                                      "or with approach=table): the grasp from above the table; "
+                                                      "null where a ray through its ends misses the table.")
     base: BasePose | None = Field(None, description="With camera_to_base: the grasp in the robot's base frame.")
     checks: GraspCheckResults | None = Field(None, description="The depth checks (null with checks=false).")
     checked_ok: bool | None = Field(

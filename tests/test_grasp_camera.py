@@ -9,6 +9,7 @@ from hypothesis import given, settings, strategies as st
 from grasp.camera import (Intrinsics, camera_pose_to_base, grasp_in_camera, grasp_on_table, quaternion_from_matrix,
                           quaternion_from_yaw, robust_depth, table_opening)
 from grasp.rectangle import Grasp
+from tests.support.geometry import rotate
 
 K = Intrinsics(fx=600.0, fy=500.0, cx=320.0, cy=240.0)
 
@@ -16,15 +17,6 @@ K = Intrinsics(fx=600.0, fy=500.0, cx=320.0, cy=240.0)
 def _rotation_z(theta):
     c, s = math.cos(theta), math.sin(theta)
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _rotate(q, v):
-    """Rotate vector v by unit quaternion q (x, y, z, w) via its matrix."""
-    x, y, z, w = q
-    m = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-    return m @ np.asarray(v)
 
 
 def test_intrinsics_validate():
@@ -87,7 +79,7 @@ def test_yaw_turns_the_opening_axis_as_seen_in_the_image():
     c = g.corners()
     axis_px = c[1] - c[0]  # (dx, dy) in the image, y down = optical +y
     expected = np.array([axis_px[0], axis_px[1], 0.0]) / np.linalg.norm(axis_px)
-    got = _rotate(pose.quaternion, [1.0, 0.0, 0.0])
+    got = rotate(pose.quaternion, [1.0, 0.0, 0.0])
     assert np.allclose(got, expected, atol=1e-9) or np.allclose(got, -expected, atol=1e-9)
 
 
@@ -101,8 +93,8 @@ def test_camera_pose_to_base_hand_computed():
     assert position == pytest.approx((0.3, 0.1, 0.5))
     # The gripper's closing direction (its x axis) in the base: x turned by -0.3 about base z
     # (looking down flips the sense of rotation).
-    assert _rotate(quaternion, [1, 0, 0]) == pytest.approx([math.cos(0.3), -math.sin(0.3), 0], abs=1e-9)
-    assert _rotate(quaternion, [0, 0, 1]) == pytest.approx([0, 0, -1], abs=1e-9)  # approach: down
+    assert rotate(quaternion, [1, 0, 0]) == pytest.approx([math.cos(0.3), -math.sin(0.3), 0], abs=1e-9)
+    assert rotate(quaternion, [0, 0, 1]) == pytest.approx([0, 0, -1], abs=1e-9)  # approach: down
 
 
 @settings(max_examples=50, deadline=None)
@@ -114,7 +106,7 @@ def test_camera_pose_to_base_composes_rotations(a, b, p):
     t[:3, 3] = [1, 2, 3]
     pos, q = camera_pose_to_base(p, quaternion_from_yaw(b), t)
     assert np.allclose(pos, _rotation_z(a) @ p + [1, 2, 3])
-    assert np.allclose(_rotate(q, [1, 0, 0]), _rotation_z(a + b) @ [1, 0, 0], atol=1e-9)
+    assert np.allclose(rotate(q, [1, 0, 0]), _rotation_z(a + b) @ [1, 0, 0], atol=1e-9)
     assert q[3] >= 0 and math.isclose(np.linalg.norm(q), 1.0)
 
 
@@ -125,7 +117,7 @@ def test_quaternion_from_matrix_all_branches():
             r = np.eye(3) + math.sin(theta) * k + (1 - math.cos(theta)) * k @ k
             q = quaternion_from_matrix(r)
             for v in np.eye(3):
-                assert _rotate(q, v) == pytest.approx(r @ v, abs=1e-9)
+                assert rotate(q, v) == pytest.approx(r @ v, abs=1e-9)
 
 
 def test_rigid_transform_is_validated():
@@ -181,7 +173,7 @@ def test_grasp_on_table_measures_the_opening_on_the_tilted_table(tilt_deg, direc
     centre = np.array([0.03, 0.02, 0.7])
     offset = float(normal @ centre)
     # Two unit directions in the table's plane, then one of them turned by direction_deg.
-    first = np.cross(normal, [0.0, 1.0, 0.0]) if tilt_deg < 80 else np.array([1.0, 0, 0])
+    first = np.cross(normal, [0.0, 1.0, 0.0])
     first /= np.linalg.norm(first)
     second = np.cross(normal, first)
     d = math.radians(direction_deg)
@@ -194,15 +186,23 @@ def test_grasp_on_table_measures_the_opening_on_the_tilted_table(tilt_deg, direc
     assert table_opening(grasp, position, k, normal) == pytest.approx(table.opening_m, rel=1e-12)
     assert table.tilt_deg == pytest.approx(tilt_deg, abs=1e-9)
     assert table.normal == pytest.approx(tuple(normal), abs=1e-12)
-    x_axis, z_axis = _rotate(table.quaternion, [1, 0, 0]), _rotate(table.quaternion, [0, 0, 1])
+    # x runs from the grasp's first end to its second (its angle may have wrapped by a half turn).
+    half = 0.5 * grasp.length * np.array([math.cos(grasp.angle), -math.sin(grasp.angle)])
+    first_end, second_end = (_on_plane(k, np.array([grasp.x, grasp.y]) + sign * half, normal, offset)
+                             for sign in (-1, 1))
+    x_axis, z_axis = rotate(table.quaternion, [1, 0, 0]), rotate(table.quaternion, [0, 0, 1])
+    assert x_axis == pytest.approx((second_end - first_end) / 0.08, abs=1e-9)
     assert abs(x_axis @ direction) == pytest.approx(1.0, abs=1e-9)
     assert z_axis == pytest.approx(-normal, abs=1e-9)
     pinhole = grasp_in_camera(grasp, float(position[2]), k)
     if tilt_deg == 0:  # a camera looking straight down: the same pose as about the optical axis
         assert table.quaternion == pytest.approx(pinhole.quaternion, abs=1e-9)
         assert table.jaw_m == pytest.approx(pinhole.jaw_m, rel=1e-9)
-    elif direction_deg == 90:  # along the tilt: foreshortened in the image
-        assert pinhole.opening_m < 0.08 * math.cos(t) * 1.1
+    elif direction_deg == 90:  # along the tilt: foreshortened in the image, by about cos(tilt)
+        assert pinhole.opening_m == pytest.approx(0.08 * math.cos(t), rel=0.05)
+        assert table.jaw_m == pytest.approx(pinhole.jaw_m, rel=0.01)  # the jaw runs across the tilt
+    elif direction_deg == 0:  # the jaw along the tilt, measured along the pose's y axis
+        assert table.jaw_m == pytest.approx(pinhole.jaw_m / math.cos(t), rel=0.05)
     # The normal may be given either way round.
     assert grasp_on_table(grasp, position, k, -normal) == table
 

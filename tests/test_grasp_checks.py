@@ -239,6 +239,11 @@ def test_the_table_approach_measures_the_opening_on_the_tilted_table(tilt):
     assert (table.grasp.length < camera.grasp.length * 0.9) is (tilt > 0)
     with pytest.raises(ValueError, match="approach must be one of camera, table"):
         rank_grasps([wide], depth, GRIPPER, K, approach="down")
+    with pytest.raises(ValueError, match="approach must be one of camera, table"):
+        check_grasp(wide, depth, GRIPPER, plane, approach="down")  # without intrinsics too
+    # A plane already looked for and not found is not looked for again.
+    assert rank_grasps([wide], depth, GRIPPER, K, plane=None)[0].checks.support is False
+    assert rank_grasps([wide], depth, GRIPPER, K)[0].checks.support is True
 
 
 def test_pixel_space_checks_without_intrinsics(box_scene):

@@ -14,6 +14,7 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.runner import GraspRunner
 from service.settings import Settings
+from tests.support.geometry import rotate
 from tests.support.service import controlled_model_path, depth_png, png
 
 FULL = "0,0,640,480"   # with size 640: one network pixel per image pixel
@@ -123,13 +124,6 @@ def test_a_grasp_wider_than_the_gripper_is_narrowed_and_the_fingers_decide(clien
     assert pixels["length"] == pytest.approx(30, abs=0.5) and pixels["checks"]["opening"] is None
 
 
-def _rotated(quaternion, vector):
-    x, y, z, w = quaternion
-    q = np.array([x, y, z])
-    v = np.asarray(vector, float)
-    return v + 2 * w * np.cross(q, v) + 2 * np.cross(q, np.cross(q, v))
-
-
 def test_the_table_pose_comes_down_along_the_tilted_tables_normal(client):
     """A camera 0.8 m from a table tilted 40 degrees from its optical axis (about its x axis, as a
     camera looking obliquely down sees it), a disc 3 cm up: the table pose's z axis runs along the
@@ -152,15 +146,15 @@ def test_the_table_pose_comes_down_along_the_tilted_tables_normal(client):
     expected_normal = -np.array([0.0, math.sin(tilt), math.cos(tilt)])  # pointing at the camera
     assert table["tilt"] == pytest.approx(40, abs=0.5)
     assert np.array(table["normal"]) == pytest.approx(expected_normal, abs=0.01)
-    assert _rotated(table["quaternion"], [0, 0, 1]) == pytest.approx(-expected_normal, abs=0.01)
-    assert abs(_rotated(table["quaternion"], [1, 0, 0]) @ expected_normal) < 0.01
+    assert rotate(table["quaternion"], [0, 0, 1]) == pytest.approx(-expected_normal, abs=0.01)
+    assert abs(rotate(table["quaternion"], [1, 0, 0]) @ expected_normal) < 0.01
     assert table["opening"] > grasp["camera"]["opening"] * 1.05
     assert table["jaw"] > 0
     # In the base frame: the same orientation turned by the transform's quarter turn about z.
     quarter = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
     for axis in ([1, 0, 0], [0, 0, 1]):
-        assert _rotated(grasp["base"]["table_quaternion"], axis) == pytest.approx(
-            _rotated(quarter, _rotated(table["quaternion"], axis)), abs=1e-9)
+        assert rotate(grasp["base"]["table_quaternion"], axis) == pytest.approx(
+            rotate(quarter, rotate(table["quaternion"], axis)), abs=1e-9)
     # approach=table: the checks judge that pose's opening, so a gripper that the camera pose's opening
     # fits but the table's does not narrows the grasp to it, in the table's metres.
     gripper = {"gripper_max_opening": round((grasp["camera"]["opening"] + table["opening"]) / 2, 4)}
