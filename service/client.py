@@ -24,6 +24,7 @@ import httpx
 import numpy as np
 
 from grasp.camera import CameraModel, Intrinsics, camera_pose_to_base
+from grasp.checks import APPROACHES
 from grasp.imageio import encode_image, encode_rgb
 from grasp.rectangle import Grasp
 from grasp.overlay import draw_grasps
@@ -343,6 +344,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     for name in ("fx", "fy", "cx", "cy"):
         parser.add_argument(f"--{name}", type=float, help="camera intrinsic, pixels")
     parser.add_argument("--camera-to-base", help="16 comma-separated numbers, row-major 4 x 4")
+    parser.add_argument("--approach", choices=APPROACHES,
+                        help="the pose whose opening the checks hold to the gripper: camera (the service's "
+                             "default) or table (down onto the fitted table)")
     parser.add_argument("--api-key", help="X-API-Key, where the service needs one")
     parser.add_argument("--save", type=Path, help="write the RGB image with the grasps drawn here")
     parser.add_argument("--json", action="store_true", help="print the whole response as JSON")
@@ -358,7 +362,7 @@ def main(argv=None) -> int:
     params = {"roi": args.roi, "size": args.size, "rotations": args.rotations, "top_k": args.top_k,
               "depth_scale": args.depth_scale,
               "fx": args.fx, "fy": args.fy, "cx": args.cx, "cy": args.cy, "camera_to_base": args.camera_to_base,
-              "maps": "none"}
+              "approach": args.approach, "maps": "none"}
     try:
         result = request_grasps(args.url, args.rgb.read_bytes(), args.depth.read_bytes(), params, args.api_key)
     except GraspServiceError as error:

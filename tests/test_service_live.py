@@ -86,7 +86,7 @@ def test_command_line_client_prints_and_draws(server, tmp_path, capsys):
     overlay = tmp_path / "overlay.png"
     code = grasp_client.main([str(tmp_path / "rgb.png"), str(tmp_path / "depth.png"), "--url", server,
                               "--fx", "600", "--fy", "600", "--cx", "320", "--cy", "240", "--top-k", "2",
-                              "--save", str(overlay)])
+                              "--approach", "table", "--save", str(overlay)])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "1 grasp(s) from controlled-test-model" in out
