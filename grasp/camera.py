@@ -57,6 +57,10 @@ class Intrinsics:
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f"focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
 
+    def point(self, u: float, v: float, z: float) -> tuple[float, float, float]:
+        """The optical-frame point at depth ``z`` (metres) seen at pixel ``(u, v)``."""
+        return (u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z
+
     def scaled(self, sx: float, sy: float | None = None) -> "Intrinsics":
         """Intrinsics of the image resized by ``sx`` horizontally and ``sy`` (default ``sx``) vertically,
         as ``cv2.resize`` resizes it: pixel centres map as (u + 0.5) s - 0.5, the principal point with them."""
@@ -329,7 +333,7 @@ def grasp_in_camera(grasp: Grasp, depth_m, intrinsics: Intrinsics,
         if z is None:
             return None
     k = intrinsics
-    position = ((grasp.x - k.cx) * z / k.fx, (grasp.y - k.cy) * z / k.fy, z)
+    position = k.point(grasp.x, grasp.y, z)
     yaw = -grasp.angle
     return CameraGrasp(position=position, yaw=yaw, quaternion=quaternion_from_yaw(yaw),
                        opening_m=grasp.length * z / k.fx, jaw_m=grasp.width * z / k.fx, depth_m=z)

@@ -48,7 +48,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
-from grasp.camera import Intrinsics, grasp_in_camera, robust_depth, table_opening
+from grasp.camera import Intrinsics, robust_depth, table_opening
 from grasp.inputs import hole_mask
 from grasp.rectangle import Grasp
 
@@ -418,23 +418,29 @@ def check_approach(approach: str) -> str:
     return approach
 
 
-def opening_metres(grasp: Grasp, top: float, intrinsics: Intrinsics, table: SupportPlane | None = None) -> float:
+def opening_metres(grasp: Grasp, top: float, intrinsics: Intrinsics, table_normal=None) -> float:
     """The grasp's opening at the object's top (depth ``top`` at its centre): ``length * top / fx``,
-    or, given the ``table`` (the support plane), in the plane there parallel to it (where the
-    plane's rays miss that plane, ``length * top / fx`` too)."""
-    if table is not None:
-        centre = grasp_in_camera(grasp, top, intrinsics).position
-        opening = table_opening(grasp, centre, intrinsics, table.in_camera(intrinsics)[0])
+    or, given the table's normal (optical frame, ``SupportPlane.in_camera``), in the plane there
+    parallel to the table (where the grasp's rays miss that plane, ``length * top / fx`` too)."""
+    if table_normal is not None:
+        opening = table_opening(grasp, intrinsics.point(grasp.x, grasp.y, top), intrinsics, table_normal)
         if opening is not None:
             return opening
     return grasp.length * top / intrinsics.fx
+
+
+def _table_normal(plane: SupportPlane | None, intrinsics: Intrinsics | None, approach: str):
+    """The normal the opening is measured against for ``approach`` (None: ``length * z / fx``)."""
+    if check_approach(approach) == "table" and plane is not None and intrinsics is not None:
+        return plane.in_camera(intrinsics)[0]
+    return None
 
 
 def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | None,
                 intrinsics: Intrinsics | None = None,
                 bounds: tuple[int, int, int, int] | None = None, approach: str = "camera") -> GraspChecks:
     """The checks of one grasp (pixels of ``depth``, metres) against ``plane`` from ``fit_support``."""
-    check_approach(approach)
+    table_normal = _table_normal(plane, intrinsics, approach)
     d = np.asarray(depth)
     bounds = bounds or (0, 0, d.shape[1], d.shape[0])
     top = robust_depth(d, grasp.x, grasp.y)
@@ -450,18 +456,17 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
         and not any(_beyond_support(*footprint, plane) for footprint in footprints))
     opening = None
     if intrinsics is not None:
-        table = plane if approach == "table" else None
-        opening = bool(0 < opening_metres(grasp, top, intrinsics, table) <= gripper.max_opening)
+        opening = bool(0 < opening_metres(grasp, top, intrinsics, table_normal) <= gripper.max_opening)
     clear = all(_finger_can_descend(*footprint, top, gripper, plane) for footprint in footprints)
     return GraspChecks(plane is not None, on_object, opening, clear, in_image)
 
 
 # ----------------------------------------------------------------- ranking
 def fitted_to_gripper(grasp: Grasp, depth, gripper: Gripper, intrinsics: Intrinsics | None,
-                      table: SupportPlane | None = None) -> Grasp:
+                      table_normal=None) -> Grasp:
     """``grasp`` narrowed to the gripper's ``max_opening`` where it opens wider (with intrinsics and
     depth at its centre; else as it is), its jaw in proportion; the opening as ``opening_metres``
-    measures it (on the ``table``'s plane where one is given).
+    measures it (on the table's plane where its normal is given).
 
     The network's openings run wide of the objects (about 1.2 x the labelled ones on Cornell), and
     an opening the gripper lacks is no reason to drop a grasp: the gripper opens as far as it can
@@ -471,7 +476,7 @@ def fitted_to_gripper(grasp: Grasp, depth, gripper: Gripper, intrinsics: Intrins
     top = robust_depth(np.asarray(depth), grasp.x, grasp.y)
     if top is None:
         return grasp
-    opening = opening_metres(grasp, top, intrinsics, table)
+    opening = opening_metres(grasp, top, intrinsics, table_normal)
     if opening <= gripper.max_opening:
         return grasp
     # Just inside, as the check compares <=. On the table's plane the opening is not proportional to
@@ -481,7 +486,7 @@ def fitted_to_gripper(grasp: Grasp, depth, gripper: Gripper, intrinsics: Intrins
     for _ in range(10):
         factor = target / opening
         grasp = replace(grasp, length=grasp.length * factor, width=grasp.width * factor)
-        opening = opening_metres(grasp, top, intrinsics, table)
+        opening = opening_metres(grasp, top, intrinsics, table_normal)
         if abs(opening - target) <= 1e-7 * target:
             break
     return grasp
@@ -502,8 +507,8 @@ def rank_grasps(grasps, depth, gripper: Gripper, intrinsics: Intrinsics | None =
     d = np.asarray(depth)
     if plane == FIT_SUPPORT:
         plane = fit_support(d, bounds)
-    table = plane if check_approach(approach) == "table" else None
-    fitted = [fitted_to_gripper(g, d, gripper, intrinsics, table) for g in grasps]
+    table_normal = _table_normal(plane, intrinsics, approach)
+    fitted = [fitted_to_gripper(g, d, gripper, intrinsics, table_normal) for g in grasps]
     checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds, approach)) for g in fitted]
     # Stable sort: equal qualities keep the network's order.
     return sorted(checked, key=lambda c: (not c.checks.passed, -c.grasp.quality))

@@ -86,7 +86,8 @@ def _poses(grasp, depth: np.ndarray, options: GraspOptions, plane: SupportPlane 
 @dataclass
 class CheckedPrediction:
     """The runner's prediction, its grasps re-ranked by the checks (``checks`` None where they are off)
-    and cut to top_k, the ROI and network size used, and the support plane the checks fitted."""
+    and cut to top_k, the ROI and network size used, and the support plane fitted in the ROI (for the
+    checks, or for the table pose with approach=table; None where neither asked for one or none was found)."""
 
     prediction: Prediction
     grasps: list[tuple[Grasp, GraspChecks | None]]

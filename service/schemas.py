@@ -263,7 +263,7 @@ class CameraPose(BaseModel):
 
 
 class TablePose(BaseModel):
-    """The grasp taken from above the table (the support plane the checks fitted), optical frame."""
+    """The grasp taken from above the table (the fitted support plane), optical frame."""
 
     quaternion: list[float] = Field(description="Orientation x, y, z, w: z along -normal (the approach, down onto "
                                                 "the table), x the opening direction in the table's plane. "
@@ -273,7 +273,8 @@ class TablePose(BaseModel):
                                        "line's ends meet the plane through the grasp's centre parallel to the "
                                        "table (camera.opening, length * z / fx, is about cos(tilt) of it for an "
                                        "opening along the tilt, less where the rays graze the table).")
-    jaw: float = Field(description="Jaw size in metres, measured the same way.")
+    jaw: float = Field(description="Jaw size in metres, on the same plane: the jaw line's extent along the "
+                                   "pose's y axis (square to the opening on the table).")
     normal: list[float] = Field(description="The table's unit normal, pointing at the camera.")
     tilt: float = Field(description="Degrees between the optical axis and the normal (0: looking straight down).")
 

@@ -225,8 +225,9 @@ def test_the_table_approach_measures_the_opening_on_the_tilted_table(tilt):
     plane, z = fit_support(depth), box_top(depth)
     along_tilt, across_tilt = grasp_px(320, 240, 90, 0.08, z), grasp_px(320, 240, 0, 0.08, z)
     assert opening_metres(along_tilt, z, K) == pytest.approx(0.08, rel=1e-9)
-    assert opening_metres(across_tilt, z, K, plane) == pytest.approx(0.08, rel=1e-3)
-    assert opening_metres(along_tilt, z, K, plane) == pytest.approx(0.08 / math.cos(math.radians(tilt)), rel=0.02)
+    normal = plane.in_camera(K)[0]
+    assert opening_metres(across_tilt, z, K, normal) == pytest.approx(0.08, rel=1e-3)
+    assert opening_metres(along_tilt, z, K, normal) == pytest.approx(0.08 / math.cos(math.radians(tilt)), rel=0.02)
     assert check_grasp(along_tilt, depth, GRIPPER, plane, K).opening
     assert check_grasp(along_tilt, depth, GRIPPER, plane, K, approach="table").opening is (tilt == 0)
     assert check_grasp(across_tilt, depth, GRIPPER, plane, K, approach="table").opening
@@ -234,7 +235,7 @@ def test_the_table_approach_measures_the_opening_on_the_tilted_table(tilt):
     wide = grasp_px(320, 240, 90, 0.1, z)
     [camera] = rank_grasps([wide], depth, GRIPPER, K)
     [table] = rank_grasps([wide], depth, GRIPPER, K, approach="table")
-    assert opening_metres(table.grasp, z, K, plane) == pytest.approx(GRIPPER.max_opening, rel=1e-6)
+    assert opening_metres(table.grasp, z, K, normal) == pytest.approx(GRIPPER.max_opening, rel=1e-6)
     assert table.checks.opening
     assert (table.grasp.length < camera.grasp.length * 0.9) is (tilt > 0)
     with pytest.raises(ValueError, match="approach must be one of camera, table"):
