@@ -14,9 +14,10 @@ own resolution and at size=auto, which is what POST /grasp does by default with 
 ``--resample F`` first resamples every frame (and its intrinsics) as a camera of F times the
 resolution would see it: what a fixed size costs on another camera.
 A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
-least 5 mm above the support plane fitted to the frame), its opening is one the gripper has (the
-camera pose's, or with ``--approach table`` the opening on the table, as POST /grasp's ``approach``),
-and both fingers can go down beside the object (``grasp.checks``). With the checks on, the ranker uses
+least 5 mm above the support plane fitted to the frame), its opening is one the gripper has and
+both fingers can go down beside the object (``grasp.checks``), for the camera pose (along the optical
+axis) or, with ``--approach table``, for the pose from above the table (the opening on the table,
+heights above it), as POST /grasp's ``approach``. With the checks on, the ranker uses
 the same depth tests as this judge, so only the mask part is an independent measurement: it is
 reported on its own for the frames that have masks.
 
@@ -121,8 +122,8 @@ class Verdict:
 
 
 def judge(grasp: Grasp | None, frame: Frame, gripper: Gripper, approach: str = "camera") -> Verdict:
-    """Is the top grasp physically sound? (see the module docstring; ``approach``: the pose whose
-    opening must fit the gripper, ``grasp.checks.APPROACHES``)"""
+    """Is the top grasp physically sound? (see the module docstring; ``approach``: the pose it is
+    judged for, ``grasp.checks.APPROACHES``)"""
     if grasp is None:
         return Verdict(False, frame.mask is not None, ("no grasp",))
     checks = check_grasp(grasp, frame.depth, gripper, fit_support(frame.depth), frame.intrinsics, approach=approach)

@@ -10,8 +10,12 @@ so it is the exact 3-D plane of the camera frame whether or not the intrinsics a
 Cornell's distance-from-the-camera depth, the form is an approximation that holds over a window
 of moderate field of view.)
 
-Heights are measured along the optical axis, the direction the service's grasp approaches from
-(its pose is a rotation about the optical z axis): ``height = plane depth - depth``, metres.
+Heights are measured in the direction the fingers come down (``Elevation``): along the optical
+axis for the camera-frame pose (``approach="camera"``, a rotation about the optical z axis: ``height =
+plane depth - depth``, metres), along the table's normal for the pose from above the table
+(``approach="table"``, with the intrinsics: the distance from the support plane). On a tilted camera
+the two differ by more than a finger's depth across one grasp: the table's own depth changes along
+the tilt, so depths compared between the centre and a finger mix in the table's slope.
 
 The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
 
@@ -32,6 +36,9 @@ The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
   along the axis, ``finger_width`` across it), the surface is low enough for the fingertips to go
   down to ``finger_depth`` below the object's top at the centre (or to just above the support where
   the object is lower than that): the fingers land neither on the object itself nor on another one.
+  The footprint is where the finger meets the object's top in the image (for the table approach on a
+  tilted camera an approximation: a finger coming down along the normal is seen a little further
+  along the tilt by the time it reaches the table).
   Holes are unknown: the valid pixels of a footprint decide, and a footprint with no valid pixel
   fails (nothing shows the finger can go down there). Without intrinsics the footprint is the
   network's jaw size across and the gripper's thickness-to-width proportion along;
@@ -133,6 +140,47 @@ class SupportPlane:
         largest = float(np.abs(n).max())  # scaled first: absurd focal lengths must not overflow the square
         norm = float(np.linalg.norm(n / largest))
         return -n / largest / norm, 1.0 / (largest * norm)
+
+
+@dataclass(frozen=True)
+class Elevation:
+    """How high surface points stand, metres, in the direction the fingers come down: ``-z`` along the
+    optical axis, or, given the table's unit normal (towards the camera) and the camera's distance from
+    the table (``SupportPlane.in_camera``), the distance from the table (``intrinsics`` needed then).
+    ``support`` is the support's own elevation (``-inf`` without a plane: nothing stops the fingers)."""
+
+    plane: SupportPlane | None
+    intrinsics: Intrinsics | None = None
+    normal: tuple[float, float, float] | None = None
+    distance: float = 0.0
+
+    def of(self, u, v, z) -> np.ndarray:
+        z = np.asarray(z, np.float64)
+        if self.normal is None:
+            return -z
+        k, (nx, ny, nz) = self.intrinsics, self.normal
+        return (nx * (np.asarray(u, np.float64) - k.cx) / k.fx + ny * (np.asarray(v, np.float64) - k.cy) / k.fy
+                + nz) * z + self.distance
+
+    def support(self, u, v) -> np.ndarray:
+        shape = np.broadcast(np.asarray(u), np.asarray(v)).shape
+        if self.plane is None:
+            return np.full(shape, -np.inf)
+        if self.normal is None:
+            return -self.plane.depth_at(u, v)
+        return np.zeros(shape)
+
+    def above_support(self, u, v, z) -> np.ndarray:
+        return self.of(u, v, z) - self.support(u, v)
+
+
+def elevation_for(plane: SupportPlane | None, intrinsics: Intrinsics | None, approach: str) -> Elevation:
+    """The elevation the checks measure for ``approach`` (along the table's normal only where the
+    table approach has a plane and intrinsics)."""
+    if check_approach(approach) == "table" and plane is not None and intrinsics is not None:
+        normal, distance = plane.in_camera(intrinsics)
+        return Elevation(plane, intrinsics, tuple(float(c) for c in normal), distance)
+    return Elevation(plane)
 
 
 def _valid_samples(depth: np.ndarray, bounds: tuple[int, int, int, int], rng) -> np.ndarray:
@@ -381,24 +429,22 @@ def _valid_depths(depth: np.ndarray, rows, cols) -> tuple[np.ndarray, np.ndarray
     return rows[valid], cols[valid], z[valid]
 
 
-def _finger_can_descend(rows, cols, z, top: float, gripper: Gripper, plane: SupportPlane | None) -> bool:
+def _finger_can_descend(rows, cols, z, top: float, gripper: Gripper, elevation: Elevation) -> bool:
     """True when at most ``BLOCKED_FRACTION`` of the footprint's valid pixels (``_valid_depths``) stand
-    above the depth the fingertip must reach: ``finger_depth`` below the top, or just above the support
-    if that is higher. False without a valid pixel."""
+    above the elevation the fingertip must reach: ``finger_depth`` below the top (``top``'s elevation),
+    or just above the support if that is higher. False without a valid pixel."""
     if len(z) == 0:
         return False
-    target = np.full(len(z), top + gripper.finger_depth)
-    if plane is not None:
-        target = np.minimum(target, plane.depth_at(cols, rows) - TABLE_MARGIN)
-    blocked = z < target - FINGER_TOLERANCE
+    target = np.maximum(top - gripper.finger_depth, elevation.support(cols, rows) + TABLE_MARGIN)
+    blocked = elevation.of(cols, rows, z) > target + FINGER_TOLERANCE
     return float(blocked.mean()) <= BLOCKED_FRACTION
 
 
-def _beyond_support(rows, cols, z, plane: SupportPlane) -> bool:
+def _beyond_support(rows, cols, z, elevation: Elevation) -> bool:
     """True when most of the footprint's valid pixels (``_valid_depths``) lie more than ``EDGE_DROP``
     below the support: the finger hangs over the support's edge (the floor or a wall behind a table),
     so what the centre stands on is the support's own rim, not an object on it."""
-    return len(z) > 0 and float(np.median(plane.height(cols, rows, z))) < -EDGE_DROP
+    return len(z) > 0 and float(np.median(elevation.above_support(cols, rows, z))) < -EDGE_DROP
 
 
 def _inside(grasp: Grasp, fingers: Fingers, bounds: tuple[int, int, int, int]) -> bool:
@@ -429,18 +475,11 @@ def opening_metres(grasp: Grasp, top: float, intrinsics: Intrinsics, table_norma
     return grasp.length * top / intrinsics.fx
 
 
-def _table_normal(plane: SupportPlane | None, intrinsics: Intrinsics | None, approach: str):
-    """The normal the opening is measured against for ``approach`` (None: ``length * z / fx``)."""
-    if check_approach(approach) == "table" and plane is not None and intrinsics is not None:
-        return plane.in_camera(intrinsics)[0]
-    return None
-
-
 def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | None,
                 intrinsics: Intrinsics | None = None,
                 bounds: tuple[int, int, int, int] | None = None, approach: str = "camera") -> GraspChecks:
     """The checks of one grasp (pixels of ``depth``, metres) against ``plane`` from ``fit_support``."""
-    table_normal = _table_normal(plane, intrinsics, approach)
+    elevation = elevation_for(plane, intrinsics, approach)
     d = np.asarray(depth)
     bounds = bounds or (0, 0, d.shape[1], d.shape[0])
     top = robust_depth(d, grasp.x, grasp.y)
@@ -452,12 +491,13 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
     footprints = [_valid_depths(d, *_footprint_pixels(centre, grasp.angle, fingers.thickness, fingers.width, d.shape))
                   for centre in fingers.centres]
     on_object = None if plane is None else bool(
-        plane.height(grasp.x, grasp.y, top) >= OBJECT_MIN_HEIGHT
-        and not any(_beyond_support(*footprint, plane) for footprint in footprints))
+        elevation.above_support(grasp.x, grasp.y, top) >= OBJECT_MIN_HEIGHT
+        and not any(_beyond_support(*footprint, elevation) for footprint in footprints))
     opening = None
     if intrinsics is not None:
-        opening = bool(0 < opening_metres(grasp, top, intrinsics, table_normal) <= gripper.max_opening)
-    clear = all(_finger_can_descend(*footprint, top, gripper, plane) for footprint in footprints)
+        opening = bool(0 < opening_metres(grasp, top, intrinsics, elevation.normal) <= gripper.max_opening)
+    top_elevation = float(elevation.of(grasp.x, grasp.y, top))
+    clear = all(_finger_can_descend(*footprint, top_elevation, gripper, elevation) for footprint in footprints)
     return GraspChecks(plane is not None, on_object, opening, clear, in_image)
 
 
@@ -507,7 +547,7 @@ def rank_grasps(grasps, depth, gripper: Gripper, intrinsics: Intrinsics | None =
     d = np.asarray(depth)
     if plane == FIT_SUPPORT:
         plane = fit_support(d, bounds)
-    table_normal = _table_normal(plane, intrinsics, approach)
+    table_normal = elevation_for(plane, intrinsics, approach).normal
     fitted = [fitted_to_gripper(g, d, gripper, intrinsics, table_normal) for g in grasps]
     checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds, approach)) for g in fitted]
     # Stable sort: equal qualities keep the network's order.

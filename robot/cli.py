@@ -201,9 +201,9 @@ def _model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rotations", help="4: average the network over the ROI's four quarter turns, 1: one "
                                             "pass, auto (default): 4 for inputs up to 256 x 256 pixels")
     parser.add_argument("--approach", choices=APPROACHES, default="camera",
-                        help="the pose the gripper checks judge the opening for: the optical axis (camera, "
-                             "default) or down along the fitted table's normal (table: for a camera that looks "
-                             "obliquely down); cffgn bag also writes that pose (grasps without a fitted table "
+                        help="the pose the gripper checks judge (opening and fingers' depth): along the optical "
+                             "axis (camera, default) or down along the fitted table's normal (table: for a camera "
+                             "that looks obliquely down); cffgn bag also writes that pose (grasps without a fitted table "
                              "left out)")
 
 

@@ -36,9 +36,9 @@ PARAMETERS = {
     "gripper_max_opening": 0.0,    # metres
     "gripper_finger_width": 0.0,
     "gripper_finger_depth": 0.0,
-    "approach": "camera",          # the poses' z axis, and the pose whose opening the checks hold to the
-                                   # gripper: "camera" (the optical axis) or "table" (down onto the fitted
-                                   # table: for a camera that looks obliquely down)
+    "approach": "camera",          # the poses' z axis, and the pose the checks judge: "camera" (the
+                                   # optical axis) or "table" (down onto the fitted table: for a camera
+                                   # that looks obliquely down)
     "slop": 0.02,                  # seconds between colour and depth stamps
     "queue_size": 10,
 }

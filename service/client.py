@@ -345,8 +345,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.add_argument(f"--{name}", type=float, help="camera intrinsic, pixels")
     parser.add_argument("--camera-to-base", help="16 comma-separated numbers, row-major 4 x 4")
     parser.add_argument("--approach", choices=APPROACHES,
-                        help="the pose whose opening the checks hold to the gripper: camera (the service's "
-                             "default) or table (down onto the fitted table)")
+                        help="the pose the gripper checks judge (opening and fingers' depth): camera (the "
+                             "service's default) or table (down onto the fitted table)")
     parser.add_argument("--api-key", help="X-API-Key, where the service needs one")
     parser.add_argument("--save", type=Path, help="write the RGB image with the grasps drawn here")
     parser.add_argument("--json", action="store_true", help="print the whole response as JSON")

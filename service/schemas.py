@@ -135,12 +135,13 @@ class GraspParameters(BaseModel):
         True, description="Check candidate grasps against the depth and the gripper and return those that pass "
                           "first (see GraspResult.checks); false: the network's ranking alone.")
     approach: Literal[tuple(APPROACHES)] = Field(
-        "camera", description="The pose whose opening the checks judge (needs the intrinsics): 'camera', turned "
-                              "about the optical axis (camera.opening, length * z / fx); 'table', coming down "
-                              "along the fitted table's normal (table.opening, measured in the table's plane: "
-                              "longer for an opening along a tilted camera's tilt). A grasp wider than the "
-                              "gripper is narrowed in that pose's metres. With checks=false, 'table' still fits "
-                              "the table for the grasps' table poses.")
+        "camera", description="The pose the checks judge (needs the intrinsics): 'camera', turned about the "
+                              "optical axis (camera.opening, length * z / fx; heights along the optical axis); "
+                              "'table', coming down along the fitted table's normal (table.opening, measured in "
+                              "the table's plane: longer for an opening along a tilted camera's tilt; heights "
+                              "above the table). A grasp wider than the gripper is narrowed in that pose's "
+                              "metres. With checks=false, 'table' still fits the table for the grasps' table "
+                              "poses.")
     gripper_max_opening: float | None = gripper_field(
         "max_opening", None, description="The gripper's largest opening, metres (default from the service's "
                                          "CFFGN_GRIPPER_MAX_OPENING; checked only with the intrinsics).")

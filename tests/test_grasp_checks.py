@@ -10,6 +10,7 @@ from grasp.camera import Intrinsics
 from grasp.checks import (GRIPPER_LIMITS, Gripper, check_grasp, finger_footprints, fit_support, opening_metres,
                           rank_grasps)
 from grasp.rectangle import Grasp
+from tests.support.geometry import TiltedTable
 
 K = Intrinsics(600.0, 600.0, 320.0, 240.0)
 SHAPE = (480, 640)
@@ -322,3 +323,62 @@ def test_hypotheses_scored_in_chunks_count_as_one_by_one():
     models[3] = np.nan
     expected = [int(np.count_nonzero(_inliers(m, points))) for m in models]
     assert _inlier_counts(models, points).tolist() == expected and max(expected) > 0
+
+
+# ----------------------------------------------------------------- heights along the table's normal
+def oblique_scene(neighbour: bool) -> tuple[TiltedTable, np.ndarray]:
+    """A camera 50 degrees off the table's normal: a 2 cm box 5 cm tall under the optical axis and,
+    where asked, a neighbour as tall beyond it along the tilt (b -9 to -3.5 cm: under the far finger
+    of an 8 cm grasp along the tilt)."""
+    scene = TiltedTable(K, SHAPE, 50.0).add_box(-0.01, 0.01, -0.01, 0.01, 0.05)
+    if neighbour:
+        scene.add_box(-0.03, 0.03, -0.09, -0.035, 0.05)
+    return scene, scene.depth()
+
+
+def grasp_along_the_tilt(scene: TiltedTable, opening_m: float) -> Grasp:
+    (u1, v1, _), (u2, v2, _) = scene.pixel(0, -opening_m / 2, 0.05), scene.pixel(0, opening_m / 2, 0.05)
+    u, v, _ = scene.pixel(0, 0, 0.05)
+    length = math.hypot(u2 - u1, v2 - v1)
+    return Grasp(u, v, math.atan2(-(v2 - v1), u2 - u1), length, length / 2, quality=0.9)
+
+
+def test_the_table_approach_sees_a_neighbour_under_the_far_finger_on_an_oblique_camera():
+    """Along the optical axis the far finger's footprint, on the neighbour's top as high as the
+    grasped box, is 4 cm deeper than the box's top (the table's slope over 4.5 cm), past the 2 cm the
+    fingertips need, as deep as the bare table would be: only heights above the table see that the
+    finger lands on the neighbour. (Along the optical axis the near finger is blocked either way:
+    the table rises towards the camera there, as it does for a gripper coming along that axis.)"""
+    scene, depth = oblique_scene(neighbour=True)
+    _, bare = oblique_scene(neighbour=False)
+    grasp = grasp_along_the_tilt(scene, 0.08)
+    plane = fit_support(depth)
+    assert plane.in_camera(K)[1] == pytest.approx(0.6, abs=0.005)
+    table = check_grasp(grasp, depth, GRIPPER, plane, K, approach="table")
+    assert table.on_object and table.opening and table.fingers_clear is False and not table.passed
+    assert check_grasp(grasp, bare, GRIPPER, fit_support(bare), K, approach="table").passed
+    assert check_grasp(grasp, depth, GRIPPER, plane, K) == check_grasp(grasp, bare, GRIPPER, fit_support(bare), K)
+
+
+def test_the_table_approach_measures_height_above_the_table_for_a_low_neighbour():
+    """A neighbour 2.5 cm tall under the far finger of a grasp on a 5 cm box: the fingertips reach
+    3 cm above the table, so it is no obstacle; 3.5 cm tall, it is."""
+    scene = TiltedTable(K, SHAPE, 50.0).add_box(-0.01, 0.01, -0.01, 0.01, 0.05)
+    grasp = grasp_along_the_tilt(scene, 0.08)
+    for height, clear in ((0.025, True), (0.035, False)):
+        depth = TiltedTable(K, SHAPE, 50.0).add_box(-0.01, 0.01, -0.01, 0.01, 0.05).add_box(
+            -0.03, 0.03, -0.09, -0.035, height).depth()
+        checks = check_grasp(grasp, depth, GRIPPER, fit_support(depth), K, approach="table")
+        assert checks.fingers_clear is clear
+
+
+def test_on_a_level_table_both_approaches_check_alike():
+    """Looking straight down, the table's normal is the optical axis: the same heights, openings and
+    verdicts, grasps that pass and grasps that fail alike."""
+    depth = boxes(0.0)
+    plane, z = fit_support(depth), box_top(depth)
+    grasps = [grasp_px(320, 240, angle, opening * z / K.fx, z)
+              for angle in (0, 45, 90) for opening in (20, 56, 90)] + [grasp_px(100, 400, 0, 0.05, z)]
+    camera = [check_grasp(g, depth, GRIPPER, plane, K) for g in grasps]
+    assert camera == [check_grasp(g, depth, GRIPPER, plane, K, approach="table") for g in grasps]
+    assert {c.passed for c in camera} == {True, False}
