@@ -383,10 +383,15 @@ def _line_ends(grasp: Grasp, half: float, angle: float) -> tuple[tuple[float, fl
     return (grasp.x - dx, grasp.y - dy), (grasp.x + dx, grasp.y + dy)
 
 
+def opening_on_table(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> list[tuple[float, float, float]] | None:
+    """The two ends of ``grasp_on_table``'s opening (optical frame, metres), or None as there."""
+    n, offset = _table_frame(position, normal)
+    return _on_plane(_line_ends(grasp, grasp.length / 2, grasp.angle), intrinsics, n, offset)
+
+
 def table_opening(grasp: Grasp, position, intrinsics: Intrinsics, normal) -> float | None:
     """``grasp_on_table``'s opening alone (metres), for the checks that measure many candidates."""
-    n, offset = _table_frame(position, normal)
-    ends = _on_plane(_line_ends(grasp, grasp.length / 2, grasp.angle), intrinsics, n, offset)
+    ends = opening_on_table(grasp, position, intrinsics, normal)
     return None if ends is None else math.dist(*ends)
 
 

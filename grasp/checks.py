@@ -36,9 +36,12 @@ The checks of one grasp (``True`` / ``False``; ``None`` = not checked):
   along the axis, ``finger_width`` across it), the surface is low enough for the fingertips to go
   down to ``finger_depth`` below the object's top at the centre (or to just above the support where
   the object is lower than that): the fingers land neither on the object itself nor on another one.
-  The footprint is where the finger meets the object's top in the image (for the table approach on a
-  tilted camera an approximation: a finger coming down along the normal is seen a little further
-  along the tilt by the time it reaches the table).
+  For the camera approach the footprint is where the finger meets the object's top in the image. For
+  the table approach (with intrinsics and a plane) the finger's whole path is followed instead
+  (``finger_paths``, ``_path_is_clear``): a box from the top down to the fingertip's target, beside
+  the opening's ends on the table, and every pixel whose ray crosses it says whether the surface it
+  sees lies in the box (blocked) or beyond it (free space): on a tilted camera the pixels where a
+  finger meets the top see, below it, the side of the object it goes down beside.
   Holes are unknown: the valid pixels of a footprint decide, and a footprint with no valid pixel
   fails (nothing shows the finger can go down there). Without intrinsics the footprint is the
   network's jaw size across and the gripper's thickness-to-width proportion along;
@@ -55,7 +58,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
-from grasp.camera import Intrinsics, robust_depth, table_opening
+from grasp.camera import Intrinsics, opening_on_table, robust_depth, table_opening
 from grasp.inputs import hole_mask
 from grasp.rectangle import Grasp
 
@@ -440,6 +443,82 @@ def _finger_can_descend(rows, cols, z, top: float, gripper: Gripper, elevation: 
     return float(blocked.mean()) <= BLOCKED_FRACTION
 
 
+@dataclass(frozen=True)
+class FingerPath:
+    """Where a finger coming down along the table's normal travels: a box in the optical frame, from
+    the object's top (``centre`` lies there, at ``elevation`` 0 of the box) down to the fingertip's
+    target, ``depth`` lower; ``half`` = half its thickness (along the opening) and half its width."""
+
+    centre: np.ndarray
+    along: np.ndarray
+    across: np.ndarray
+    up: np.ndarray
+    half: tuple[float, float]
+    depth: float
+
+
+def finger_paths(grasp: Grasp, top: float, gripper: Gripper, elevation: Elevation) -> list[FingerPath] | None:
+    """Both fingers' paths for the table approach (``elevation`` along the table's normal), beside the
+    ends of the opening in the plane through the object's top parallel to the table; None where a ray
+    through the opening's ends misses that plane."""
+    k = elevation.intrinsics
+    top_point = np.array(k.point(grasp.x, grasp.y, top))
+    ends = opening_on_table(grasp, top_point, k, elevation.normal)
+    if ends is None:
+        return None
+    first, second = np.asarray(ends)
+    along = (second - first) / max(float(np.linalg.norm(second - first)), 1e-12)
+    up = np.asarray(elevation.normal)
+    across = np.cross(up, along)
+    top_elevation = float(elevation.of(grasp.x, grasp.y, top))
+    depth = top_elevation - max(top_elevation - gripper.finger_depth, TABLE_MARGIN)
+    half = (gripper.finger_thickness / 2, gripper.finger_width / 2)
+    return [FingerPath(end + sign * half[0] * along, along, across, up, half, depth)
+            for end, sign in ((first, -1.0), (second, 1.0))]
+
+
+_BOX_CORNERS = np.array([(i, j, h) for i in (-1, 1) for j in (-1, 1) for h in (1, 0)], float)  # x half sizes, depth
+
+
+def _path_is_clear(depth: np.ndarray, path: FingerPath, intrinsics: Intrinsics) -> bool:
+    """Does the depth show the finger's path free? Each pixel whose ray crosses the path's box gives
+    evidence: the surface it sees lies beyond the box (the ray passed through free space), inside it
+    above the fingertip's target (blocked), at the target (reached), or nearer than the box and off
+    its column (an occluder: no evidence), as for holes. True when at most ``BLOCKED_FRACTION`` of
+    the evidence is blocked; False without any. The image of a path is not the finger's footprint at
+    the top: on a tilted camera a finger going down is seen further along the tilt."""
+    k = intrinsics
+    (a, b), low = path.half, -path.depth
+    axes = np.stack([path.along, path.across, path.up])
+    corners = path.centre + (_BOX_CORNERS * (a, b, low)) @ axes
+    if (corners[:, 2] <= 1e-9).any():
+        return False
+    u = k.fx * corners[:, 0] / corners[:, 2] + k.cx
+    v = k.fy * corners[:, 1] / corners[:, 2] + k.cy
+    height, width = depth.shape
+    c0, c1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, width)
+    r0, r1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, height)
+    if c0 >= c1 or r0 >= r1 or (c1 - c0) * (r1 - r0) > MAX_FOOTPRINT_PX:
+        return False
+    z = depth[r0:r1, c0:c1].astype(np.float64).ravel()
+    rx = (np.arange(c0, c1) - k.cx) / k.fx
+    ry = (np.arange(r0, r1) - k.cy) / k.fy
+    # A point at depth s on a pixel's ray has box coordinates s * slope - start: linear in s.
+    slope = (rx[None, :, None] * axes[:, 0] + ry[:, None, None] * axes[:, 1] + axes[:, 2]).reshape(-1, 3)
+    slope = np.where(np.abs(slope) < 1e-12, 1e-12, slope)  # a ray parallel to a face: it stays in or out
+    start = axes @ path.centre
+    near, far = (np.array([-a, -b, low]) + start) / slope, (np.array([a, b, 0.0]) + start) / slope
+    entry = np.minimum(near, far).max(axis=1)
+    leave = np.maximum(near, far).min(axis=1)
+    crosses = (entry <= leave) & (leave > 0) & ~hole_mask(z)
+    seen = z[:, None] * slope - start                         # the seen surface in box coordinates
+    over_column = (np.abs(seen[:, 0]) <= a) & (np.abs(seen[:, 1]) <= b)
+    above_target = seen[:, 2] > low + FINGER_TOLERANCE
+    blocked = int((crosses & (z <= leave) & over_column & above_target).sum())
+    free = int((crosses & ((z > leave) | (over_column & ~above_target & (z >= entry)))).sum())
+    return blocked + free > 0 and blocked / (blocked + free) <= BLOCKED_FRACTION
+
+
 def _beyond_support(rows, cols, z, elevation: Elevation) -> bool:
     """True when most of the footprint's valid pixels (``_valid_depths``) lie more than ``EDGE_DROP``
     below the support: the finger hangs over the support's edge (the floor or a wall behind a table),
@@ -496,8 +575,12 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
     opening = None
     if intrinsics is not None:
         opening = bool(0 < opening_metres(grasp, top, intrinsics, elevation.normal) <= gripper.max_opening)
-    top_elevation = float(elevation.of(grasp.x, grasp.y, top))
-    clear = all(_finger_can_descend(*footprint, top_elevation, gripper, elevation) for footprint in footprints)
+    paths = None if elevation.normal is None or plane is None else finger_paths(grasp, top, gripper, elevation)
+    if paths is not None:
+        clear = all(_path_is_clear(d, path, intrinsics) for path in paths)
+    else:
+        top_elevation = float(elevation.of(grasp.x, grasp.y, top))
+        clear = all(_finger_can_descend(*footprint, top_elevation, gripper, elevation) for footprint in footprints)
     return GraspChecks(plane is not None, on_object, opening, clear, in_image)
 
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from grasp.camera import Intrinsics
-from grasp.checks import (GRIPPER_LIMITS, Gripper, check_grasp, finger_footprints, fit_support, opening_metres,
-                          rank_grasps)
+from grasp.checks import (GRIPPER_LIMITS, Gripper, check_grasp, elevation_for, finger_footprints, fit_support,
+                          opening_metres, rank_grasps)
 from grasp.rectangle import Grasp
 from tests.support.geometry import TiltedTable
 
@@ -336,9 +336,10 @@ def oblique_scene(neighbour: bool) -> tuple[TiltedTable, np.ndarray]:
     return scene, scene.depth()
 
 
-def grasp_along_the_tilt(scene: TiltedTable, opening_m: float) -> Grasp:
-    (u1, v1, _), (u2, v2, _) = scene.pixel(0, -opening_m / 2, 0.05), scene.pixel(0, opening_m / 2, 0.05)
-    u, v, _ = scene.pixel(0, 0, 0.05)
+def grasp_along_the_tilt(scene: TiltedTable, opening_m: float, top: float = 0.05) -> Grasp:
+    """A grasp at the table's origin, opening ``opening_m`` along the tilt at height ``top``."""
+    (u1, v1, _), (u2, v2, _) = scene.pixel(0, -opening_m / 2, top), scene.pixel(0, opening_m / 2, top)
+    u, v, _ = scene.pixel(0, 0, top)
     length = math.hypot(u2 - u1, v2 - v1)
     return Grasp(u, v, math.atan2(-(v2 - v1), u2 - u1), length, length / 2, quality=0.9)
 
@@ -382,3 +383,33 @@ def test_on_a_level_table_both_approaches_check_alike():
     camera = [check_grasp(g, depth, GRIPPER, plane, K) for g in grasps]
     assert camera == [check_grasp(g, depth, GRIPPER, plane, K, approach="table") for g in grasps]
     assert {c.passed for c in camera} == {True, False}
+
+
+def test_the_table_approach_follows_the_fingers_down_past_a_tall_objects_side():
+    """An 8 cm tall, 2 cm wide box seen 50 degrees off the table's normal: the near finger of a 4 cm
+    grasp along the tilt goes down 1 cm beside the box, but where it meets the box's top in the
+    image the camera sees the box's side, higher than the fingertips' target. Followed down along
+    the normal, its path is free; a 1.2 cm grasp's fingers land on the box's top."""
+    scene = TiltedTable(K, SHAPE, 50.0).add_box(-0.01, 0.01, -0.01, 0.01, 0.08)
+    depth = scene.depth()
+    plane = fit_support(depth)
+    wide = grasp_along_the_tilt(scene, 0.04, top=0.08)
+    elevation = elevation_for(plane, K, "table")
+    top = float(depth[int(round(wide.y)), int(round(wide.x))])
+    near = finger_footprints(wide, GRIPPER, K.fx / top).centres[1]
+    u, v = int(round(near[0])), int(round(near[1]))
+    assert elevation.of(u, v, depth[v, u]) > 0.08 - GRIPPER.finger_depth + 0.004  # the side, over the target
+    assert check_grasp(wide, depth, GRIPPER, plane, K, approach="table").passed
+    narrow = grasp_along_the_tilt(scene, 0.012, top=0.08)
+    assert check_grasp(narrow, depth, GRIPPER, plane, K, approach="table").fingers_clear is False
+
+
+def test_the_table_approach_fails_a_finger_whose_path_the_depth_does_not_show():
+    """Holes over the far finger's whole path (rows 150-209 of the image; the centre is at row 214):
+    no evidence that it can go down, as for a footprint of holes."""
+    scene, depth = oblique_scene(neighbour=False)
+    grasp = grasp_along_the_tilt(scene, 0.08)
+    plane = fit_support(depth)
+    depth[150:210] = 0.0
+    checks = check_grasp(grasp, depth, GRIPPER, plane, K, approach="table")
+    assert checks.on_object and checks.fingers_clear is False

@@ -155,13 +155,14 @@ def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least
     assert len(images) == 49 and correct >= at_least
 
 
-@pytest.mark.parametrize("factor, at_least", [(1.0, 15), (2.0, 14)])
-def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, at_least):
+@pytest.mark.parametrize("factor, approach, at_least", [(1.0, "camera", 15), (2.0, "camera", 14), (1.0, "table", 16)])
+def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, approach, at_least):
     # What a robot gets posting its frames with the intrinsics and no ROI: the square around the
     # objects found in the depth at the training pixels per metre (roi=auto&size=auto), checks on.
     # Measured: 16 of 19 sound top grasps at the frames' own resolution and 16 as a camera of twice
     # the resolution sees them; the old default (the centred 224 x 224 square) 15 and 4: the bound at
-    # twice the resolution fails a default that fell back to the centred square.
+    # twice the resolution fails a default that fell back to the centred square. Checked and judged
+    # for the pose from above the table: 17 (16 with heights along the optical axis, as before).
     from bench.realcam import judge, read_frames, resampled
     from grasp.checks import Gripper
     from service.pipeline import predict_checked
@@ -177,6 +178,7 @@ def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, at
         frame = frame if factor == 1.0 else resampled(frame, factor)
         k = frame.intrinsics
         result = predict_checked(runner, frame.rgb, frame.depth,
-                                 GraspOptions(maps="none", fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy), gripper)
-        sound += judge(result.grasps[0][0] if result.grasps else None, frame, gripper).sound
+                                 GraspOptions(maps="none", fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, approach=approach),
+                                 gripper)
+        sound += judge(result.grasps[0][0] if result.grasps else None, frame, gripper, approach).sound
     assert sound >= at_least
