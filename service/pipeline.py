@@ -22,8 +22,8 @@ from grasp.rectangle import Grasp
 from grasp.region import object_region
 from service.errors import unprocessable
 from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decode_rgb
-from service.runner import (TRAINING_PIXELS_PER_METRE, GraspRunner, Prediction, Roi, auto_size, network_shape,
-                            padded)
+from service.runner import (TRAINING_PIXELS_PER_METRE, GraspRunner, Prediction, Roi, auto_size, check_depth_units,
+                            network_shape, padded)
 from service.schemas import (MAX_SIZE, BasePose, CameraPose, GraspCheckResults, GraspOptions, GraspResponse,
                              GraspResult, MapsResult, ModelSummary, TablePose, Timing)
 
@@ -139,6 +139,7 @@ def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opt
                     gripper: Gripper) -> CheckedPrediction:
     """Prediction, checks and ranking of one request on decoded images (what /grasp does after decoding)."""
     start = time.perf_counter()
+    check_depth_units(depth, options.depth_scale)
     roi = request_roi(options, depth)
     size = network_size(options, roi, depth)
     check_turns_fit(options.rotations, roi, size)

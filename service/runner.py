@@ -55,6 +55,32 @@ def no_valid_depth(roi: "Roi") -> PredictionError:
     return PredictionError("no_valid_depth", f"depth has no valid pixel (> 0 and finite) inside roi {roi.as_list()}")
 
 
+# Metres at which a camera over a table sees its scene (the median of a frame's valid depth); outside
+# them the depth is in other units: millimetres sent as floats, or integers with a wrong depth_scale.
+# The network, the ROI, the size and the checks would all run on it without a sign of trouble.
+PLAUSIBLE_DEPTH_M = (0.02, 20.0)
+DEPTH_SAMPLE_STEP = 8  # every 8th pixel of every 8th row is enough for a median (4800 of a VGA frame)
+
+
+def check_depth_units(depth: np.ndarray, depth_scale: float) -> None:
+    """PredictionError ``implausible_depth`` where the median valid depth is outside ``PLAUSIBLE_DEPTH_M``
+    (a depth without valid pixels is left to the ROI's own error)."""
+    sample = depth[::DEPTH_SAMPLE_STEP, ::DEPTH_SAMPLE_STEP]
+    valid = sample[~hole_mask(sample)]
+    if valid.size < 16:  # sparse depth: the sample may miss it
+        valid = depth[~hole_mask(depth)]
+    if valid.size == 0:
+        return
+    median, (low, high) = float(np.median(valid)), PLAUSIBLE_DEPTH_M
+    if not low <= median <= high:
+        raise PredictionError(
+            "implausible_depth",
+            f"the depth's valid pixels have a median of {median:.4g} m, outside the {low}-{high} m at which a "
+            f"camera over a table sees its scene: float depth must be in metres, and integer depth is multiplied "
+            f"by depth_scale (this request's: {depth_scale:g} m per unit); millimetres sent as floats, or the "
+            "wrong depth_scale?")
+
+
 @dataclass(frozen=True)
 class Roi:
     """A rectangle of the image as sent: top-left corner (x, y), width w and height h, in pixels."""

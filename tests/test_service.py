@@ -258,6 +258,10 @@ def _bad_requests(rgb, depth):
         "size mismatch": (good_rgb, small_depth, {}, 422, "size_mismatch"),
         "no valid depth": (good_rgb, depth_png(np.zeros_like(depth)), {}, 422, "no_valid_depth"),
         "nan depth": (good_rgb, depth_tiff(np.full_like(depth, np.nan)), {}, 422, "no_valid_depth"),
+        "float depth in millimetres": (good_rgb, npy(depth * 1000), {}, 422, "implausible_depth"),
+        "millimetre png with depth_scale 1": (good_rgb, good_depth, {"depth_scale": 1}, 422, "implausible_depth"),
+        "millimetre png with depth_scale 1e-6": (good_rgb, good_depth, {"depth_scale": 1e-6}, 422,
+                                                 "implausible_depth"),
         "png over the pixel limit": (_png_header_only(100_000, 100_000), good_depth, {}, 413, "too_many_pixels"),
         "jpeg over the pixel limit": (_jpeg_header_only(60_000, 60_000), good_depth, {}, 413, "too_many_pixels"),
         "depth over the pixel limit": (good_rgb, _png_header_only(5000, 5000), {}, 413, "too_many_pixels"),
@@ -628,3 +632,16 @@ def test_raw_frames_that_do_not_add_up_are_4xx(client, scene):
     body = {"rgb": base64.b64encode(rgb_bytes).decode(), "depth": base64.b64encode(depth_bytes[:-2]).decode(),
             **params, **size}
     assert_error(client.post("/grasp", json=body), 400, "raw_size_mismatch")
+
+
+def test_depth_in_other_units_is_refused_with_what_to_send(client, scene):
+    rgb, depth = scene
+    answer = post_files(client, png(rgb), npy(depth * 1000))
+    assert answer.status_code == 422
+    detail = answer.json()["detail"]
+    assert "metres" in detail and "millimetres" in detail and "depth_scale" in detail
+    # The bounds: a scene 19 m away is still a depth in metres; sparse valid pixels are found too.
+    assert post_files(client, png(rgb), npy(depth * 19 / float(np.median(depth)))).status_code == 200
+    sparse = np.zeros_like(depth)
+    sparse[::97, ::89] = 900.0
+    assert_error(post_files(client, png(rgb), npy(sparse)), 422, "implausible_depth")

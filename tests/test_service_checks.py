@@ -11,6 +11,10 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from grasp.camera import Intrinsics
+from grasp.checks import Gripper, rank_grasps
+from grasp.rectangle import Grasp
+from grasp.region import object_region
 from service.app import create_app
 from service.runner import GraspRunner
 from service.settings import Settings
@@ -261,12 +265,17 @@ def test_absurd_intrinsics_are_served_not_a_server_error(client, blocked_scene, 
         assert all(isinstance(g["checked_ok"], bool) for g in response.json()["grasps"])
 
 
-def test_absurd_depths_are_served_not_a_server_error(client, blocked_scene):
+def test_absurd_depths_are_refused_not_a_server_error(client, blocked_scene):
     rgb, depth = blocked_scene
     huge = (depth * 1e37).astype(np.float32)
     files = {"rgb": ("rgb", png(rgb)), "depth": ("depth.tiff", cv2.imencode(".tiff", huge)[1].tobytes())}
     response = client.post("/grasp", params={"roi": FULL, "size": 640, "maps": "none"}, files=files)
-    assert response.status_code == 200, response.text
+    assert response.status_code == 422 and response.json()["error"] == "implausible_depth", response.text
+    # The checks' own arithmetic survives them, for callers of the library.
+    with np.errstate(all="raise"):
+        ranked = rank_grasps([Grasp(320, 240, 0.0, 40, 20, 0.9)], huge, Gripper(), Intrinsics(600, 600, 320, 240),
+                             approach="table")
+    assert len(ranked) == 1 and ranked[0].checks.support is False  # no plane fits 1e37 m: said, not raised
 
 
 def test_roi_auto_crops_to_the_objects_on_the_table(client):
@@ -333,12 +342,13 @@ def test_bad_size_names_are_a_clear_422(client, blocked_scene):
     assert_parameter_error(post(client, *blocked_scene, size="natve"), "size")
 
 
-def test_roi_auto_on_absurd_or_missing_depth_is_served_or_a_clear_422(client, blocked_scene):
+def test_roi_auto_on_absurd_or_missing_depth_is_a_clear_422(client, blocked_scene):
     rgb, depth = blocked_scene
     for bad in (depth * 1e37, np.full_like(depth, 1e-30)):
         files = {"rgb": ("rgb", png(rgb)), "depth": ("depth.tiff", cv2.imencode(".tiff", bad.astype(np.float32))[1].tobytes())}
         response = client.post("/grasp", params={"roi": "auto", "size": "native", "maps": "none"}, files=files)
-        assert response.status_code == 200, response.text
+        assert response.status_code == 422 and response.json()["error"] == "implausible_depth", response.text
+        object_region(bad.astype(np.float32), 600.0, 0.32)  # the library's box finder survives them
     holes = np.zeros_like(depth)
     response = post(client, rgb, holes, roi="auto", size="native")
     assert response.status_code == 422 and response.json()["error"] == "no_valid_depth", response.text
