@@ -59,7 +59,7 @@ def no_valid_depth(roi: "Roi") -> PredictionError:
 # them the depth is in other units: millimetres sent as floats, or integers with a wrong depth_scale.
 # The network, the ROI, the size and the checks would all run on it without a sign of trouble.
 PLAUSIBLE_DEPTH_M = (0.02, 20.0)
-DEPTH_SAMPLE_STEP = 8  # every 8th pixel of every 8th row is enough for a median (4800 of a VGA frame)
+DEPTH_SAMPLE_STEP = 16  # every 16th pixel of every 16th row is enough for a median (1200 of a VGA frame)
 
 
 def check_depth_units(depth: np.ndarray, depth_scale: float) -> None:
