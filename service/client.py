@@ -314,6 +314,9 @@ def describe(response: GraspResponse) -> str:
             line += f" on the table (tilt {g.table.tilt:.0f} deg): opening={g.table.opening:.4f} m"
         if g.base:
             line += " base xyz=" + ",".join(f"{v:.4f}" for v in g.base.position)
+        if g.checks is not None:
+            failed = [name for name, passed in g.checks.model_dump().items() if passed is False]
+            line += " checks: " + ("passed" if not failed else "failed " + ", ".join(failed))
         lines.append(line)
     return "\n".join(lines)
 
@@ -347,6 +350,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--approach", choices=APPROACHES,
                         help="the pose the gripper checks judge (opening and fingers' depth): camera (the "
                              "service's default) or table (down onto the fitted table)")
+    parser.add_argument("--no-checks", dest="checks", action="store_false",
+                        help="the network's ranking alone (no depth and gripper checks)")
     parser.add_argument("--api-key", help="X-API-Key, where the service needs one")
     parser.add_argument("--save", type=Path, help="write the RGB image with the grasps drawn here")
     parser.add_argument("--json", action="store_true", help="print the whole response as JSON")
@@ -362,7 +367,7 @@ def main(argv=None) -> int:
     params = {"roi": args.roi, "size": args.size, "rotations": args.rotations, "top_k": args.top_k,
               "depth_scale": args.depth_scale,
               "fx": args.fx, "fy": args.fy, "cx": args.cx, "cy": args.cy, "camera_to_base": args.camera_to_base,
-              "approach": args.approach, "maps": "none"}
+              "approach": args.approach, "checks": None if args.checks else "false", "maps": "none"}
     try:
         result = request_grasps(args.url, args.rgb.read_bytes(), args.depth.read_bytes(), params, args.api_key)
     except GraspServiceError as error:

@@ -287,20 +287,23 @@ class BasePose(BaseModel):
 
 
 class GraspCheckResults(BaseModel):
-    """true: passed; false: failed; null: not checked. Heights are along the optical axis, metres."""
+    """true: passed; false: failed; null: not checked. Heights are along the optical axis (metres), or
+    above the table with approach=table."""
 
     support: bool | None = Field(description="A support plane (the table) was fitted to the depth in the ROI.")
     on_object: bool | None = Field(description="The centre stands at least 5 mm above the support, and no finger "
                                                "hangs beyond the support's edge (more than 3 cm below it: the "
                                                "centre is then the table's rim); null without a support plane.")
-    opening: bool | None = Field(description="The opening in metres (length * z / fx) is within (0, "
+    opening: bool | None = Field(description="The opening in metres (length * z / fx; table.opening with "
+                                             "approach=table) is within (0, "
                                              "gripper_max_opening]; a prediction wider than that is narrowed to "
                                              "it first (length and width in proportion), and fingers_clear says "
                                              "whether the object fits; null without the intrinsics.")
     fingers_clear: bool | None = Field(
         description="At both finger positions the surface is low enough for the fingertips to reach "
                     "gripper_finger_depth below the object's top (or just above the support): no finger lands "
-                    "on the object or on another one. Without intrinsics the finger footprint is in pixels "
+                    "on the object or on another one. With approach=table each finger is followed down "
+                    "along the table's normal. Without intrinsics the finger footprint is in pixels "
                     "(the jaw size).")
     in_image: bool | None = Field(description="The rectangle, fingers included, lies inside the ROI.")
 

@@ -92,6 +92,7 @@ def test_command_line_client_prints_and_draws(server, tmp_path, capsys):
     assert "1 grasp(s) from controlled-test-model" in out
     assert "x=330" in out or "x=329" in out
     assert "camera xyz=" in out and "on the table (tilt 0 deg): opening=" in out  # a level table
+    assert "checks: passed" in out or "checks: failed " in out
     drawn = cv2.imread(str(overlay))
     original = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     changed = np.any(drawn != original, axis=2)
@@ -101,6 +102,17 @@ def test_command_line_client_prints_and_draws(server, tmp_path, capsys):
     far = np.ones_like(changed)
     far[250 - 80:250 + 80, 330 - 80:330 + 80] = False
     assert not (changed & far).any()  # ...and nowhere else
+
+
+def test_command_line_client_without_the_checks(server, tmp_path, capsys):
+    rgb, depth = disc_scene(centre=(330, 250))
+    (tmp_path / "rgb.png").write_bytes(png(rgb))
+    (tmp_path / "depth.png").write_bytes(depth_png(depth))
+    code = grasp_client.main([str(tmp_path / "rgb.png"), str(tmp_path / "depth.png"), "--url", server,
+                              "--no-checks", "--json"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert [g["checks"] for g in json.loads(out)["grasps"]] == [None]
 
 
 def test_command_line_client_reports_errors(server, tmp_path, capsys):
