@@ -156,6 +156,8 @@ CORPUS = {
                                    422, "no_valid_depth"),
     "all-zero depth (16-bit PNG)": ({MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(np.zeros_like(DEPTH_MM))}},
                                     422, "no_valid_depth"),
+    "millimetres as float depth (.npy)": ({MULTIPART: {"rgb": GOOD_RGB, "depth": _npy(DEPTH_MM.astype(np.float32))}},
+                                          422, "implausible_depth"),
     # One valid pixel, which the whole image's resize to 32 x 32 (nearest neighbour) skips.
     "depth whose only valid pixel the resize skips": (
         {MULTIPART: {"rgb": GOOD_RGB, "depth": png_bytes(np.pad(np.full((1, 1), 800, np.uint16), ((1, HEIGHT - 2), (1, WIDTH - 2))))},
