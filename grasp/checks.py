@@ -87,6 +87,7 @@ TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
 FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
 BLOCKED_FRACTION = 0.1       # a footprint is blocked when more of its valid pixels than this stand too high
 MAX_FOOTPRINT_PX = 1e6       # a finger footprint side, pixels, at most
+MAX_PATH_PIXELS = 1e6        # pixels a finger's path may cover in the image (absurd intrinsics: refused)
 APPROACHES = ("camera", "table")  # the pose the opening is checked for: about the optical axis, or onto the table
 
 
@@ -446,8 +447,8 @@ def _finger_can_descend(rows, cols, z, top: float, gripper: Gripper, elevation: 
 @dataclass(frozen=True)
 class FingerPath:
     """Where a finger coming down along the table's normal travels: a box in the optical frame, from
-    the object's top (``centre`` lies there, at ``elevation`` 0 of the box) down to the fingertip's
-    target, ``depth`` lower; ``half`` = half its thickness (along the opening) and half its width."""
+    the object's top (``centre`` lies there, on the box's top face) down to the fingertip's target,
+    ``depth`` lower along ``-up``; ``half`` = half its thickness (along the opening) and half its width."""
 
     centre: np.ndarray
     along: np.ndarray
@@ -471,13 +472,16 @@ def finger_paths(grasp: Grasp, top: float, gripper: Gripper, elevation: Elevatio
     up = np.asarray(elevation.normal)
     across = np.cross(up, along)
     top_elevation = float(elevation.of(grasp.x, grasp.y, top))
+    # Down to finger_depth below the top, or to just above the table (a top lower than that, on no
+    # object, has no path: no evidence, not clear).
     depth = top_elevation - max(top_elevation - gripper.finger_depth, TABLE_MARGIN)
     half = (gripper.finger_thickness / 2, gripper.finger_width / 2)
     return [FingerPath(end + sign * half[0] * along, along, across, up, half, depth)
             for end, sign in ((first, -1.0), (second, 1.0))]
 
 
-_BOX_CORNERS = np.array([(i, j, h) for i in (-1, 1) for j in (-1, 1) for h in (1, 0)], float)  # x half sizes, depth
+# A path's 8 corners in its own axes, in units of its half thickness, half width and -depth.
+_BOX_CORNERS = np.array([(i, j, h) for i in (-1, 1) for j in (-1, 1) for h in (1, 0)], float)
 
 
 def _path_is_clear(depth: np.ndarray, path: FingerPath, intrinsics: Intrinsics) -> bool:
@@ -498,7 +502,7 @@ def _path_is_clear(depth: np.ndarray, path: FingerPath, intrinsics: Intrinsics) 
     height, width = depth.shape
     c0, c1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, width)
     r0, r1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, height)
-    if c0 >= c1 or r0 >= r1 or (c1 - c0) * (r1 - r0) > MAX_FOOTPRINT_PX:
+    if c0 >= c1 or r0 >= r1 or (c1 - c0) * (r1 - r0) > MAX_PATH_PIXELS:
         return False
     z = depth[r0:r1, c0:c1].astype(np.float64).ravel()
     rx = (np.arange(c0, c1) - k.cx) / k.fx
@@ -575,7 +579,7 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
     opening = None
     if intrinsics is not None:
         opening = bool(0 < opening_metres(grasp, top, intrinsics, elevation.normal) <= gripper.max_opening)
-    paths = None if elevation.normal is None or plane is None else finger_paths(grasp, top, gripper, elevation)
+    paths = None if elevation.normal is None else finger_paths(grasp, top, gripper, elevation)
     if paths is not None:
         clear = all(_path_is_clear(d, path, intrinsics) for path in paths)
     else:
