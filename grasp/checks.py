@@ -87,6 +87,9 @@ TABLE_MARGIN = 0.002         # the fingertips stop this far above the support
 FINGER_TOLERANCE = 0.004     # metres of depth noise allowed under a fingertip
 BLOCKED_FRACTION = 0.1       # a footprint is blocked when more of its valid pixels than this stand too high
 MAX_FOOTPRINT_PX = 1e6       # a finger footprint side, pixels, at most
+# Of the pixels whose rays cross a finger's path, at least this share must show it blocked or free: a
+# path hidden behind something nearer (a lid seen at a grazing angle) is unknown, as holes are.
+PATH_MIN_EVIDENCE = 0.5
 MAX_PATH_PIXELS = 1e6        # pixels a finger's path may cover in the image (absurd intrinsics: refused)
 APPROACHES = ("camera", "table")  # the pose the opening is checked for: about the optical axis, or onto the table
 
@@ -489,7 +492,7 @@ def _path_is_clear(depth: np.ndarray, path: FingerPath, intrinsics: Intrinsics) 
     evidence: the surface it sees lies beyond the box (the ray passed through free space), inside it
     above the fingertip's target (blocked), at the target (reached), or nearer than the box and off
     its column (an occluder: no evidence), as for holes. True when at most ``BLOCKED_FRACTION`` of
-    the evidence is blocked; False without any. The image of a path is not the finger's footprint at
+    the evidence is blocked; False with evidence from fewer than ``PATH_MIN_EVIDENCE`` of the rays. The image of a path is not the finger's footprint at
     the top: on a tilted camera a finger going down is seen further along the tilt."""
     k = intrinsics
     (a, b), low = path.half, -path.depth
@@ -520,7 +523,8 @@ def _path_is_clear(depth: np.ndarray, path: FingerPath, intrinsics: Intrinsics) 
     above_target = seen[:, 2] > low + FINGER_TOLERANCE
     blocked = int((crosses & (z <= leave) & over_column & above_target).sum())
     free = int((crosses & ((z > leave) | (over_column & ~above_target & (z >= entry)))).sum())
-    return blocked + free > 0 and blocked / (blocked + free) <= BLOCKED_FRACTION
+    evidence = blocked + free
+    return evidence > 0 and evidence >= PATH_MIN_EVIDENCE * crosses.sum() and blocked / evidence <= BLOCKED_FRACTION
 
 
 def _beyond_support(rows, cols, z, elevation: Elevation) -> bool:

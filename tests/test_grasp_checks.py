@@ -413,3 +413,19 @@ def test_the_table_approach_fails_a_finger_whose_path_the_depth_does_not_show():
     depth[150:210] = 0.0
     checks = check_grasp(grasp, depth, GRIPPER, plane, K, approach="table")
     assert checks.on_object and checks.fingers_clear is False
+
+
+def test_the_table_approach_fails_a_finger_whose_path_something_nearer_hides():
+    """Over the far finger's path the camera sees, in nine pixel columns of ten, a surface 20 cm
+    nearer (off the finger's column: an occluder), and the bare table beyond in the tenth: too little
+    of the path is seen to call it free."""
+    scene, depth = oblique_scene(neighbour=False)
+    grasp = grasp_along_the_tilt(scene, 0.08)
+    plane = fit_support(depth)
+    assert check_grasp(grasp, depth, GRIPPER, plane, K, approach="table").fingers_clear
+    hidden = depth.copy()
+    band = hidden[150:210]
+    keep = np.arange(band.shape[1]) % 10 == 0
+    band[:, ~keep] -= 0.2
+    checks = check_grasp(grasp, hidden, GRIPPER, plane, K, approach="table")
+    assert checks.on_object and checks.fingers_clear is False
