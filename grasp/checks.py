@@ -165,9 +165,9 @@ class Elevation:
         z = np.asarray(z, np.float64)
         if self.normal is None:
             return -z
-        k, (nx, ny, nz) = self.intrinsics, self.normal
-        return (nx * (np.asarray(u, np.float64) - k.cx) / k.fx + ny * (np.asarray(v, np.float64) - k.cy) / k.fy
-                + nz) * z + self.distance
+        x, y, z = self.intrinsics.point(np.asarray(u, np.float64), np.asarray(v, np.float64), z)
+        nx, ny, nz = self.normal
+        return nx * x + ny * y + nz * z + self.distance
 
     def support(self, u, v) -> np.ndarray:
         shape = np.broadcast(np.asarray(u), np.asarray(v)).shape
@@ -492,8 +492,9 @@ def _path_is_clear(depth: np.ndarray, path: FingerPath, intrinsics: Intrinsics) 
     evidence: the surface it sees lies beyond the box (the ray passed through free space), inside it
     above the fingertip's target (blocked), at the target (reached), or nearer than the box and off
     its column (an occluder: no evidence), as for holes. True when at most ``BLOCKED_FRACTION`` of
-    the evidence is blocked; False with evidence from fewer than ``PATH_MIN_EVIDENCE`` of the rays. The image of a path is not the finger's footprint at
-    the top: on a tilted camera a finger going down is seen further along the tilt."""
+    the evidence is blocked; False with evidence from fewer than ``PATH_MIN_EVIDENCE`` of the rays.
+    The image of a path is not the finger's footprint at the top: on a tilted camera a finger going
+    down is seen further along the tilt."""
     k = intrinsics
     (a, b), low = path.half, -path.depth
     axes = np.stack([path.along, path.across, path.up])
@@ -566,8 +567,14 @@ def check_grasp(grasp: Grasp, depth, gripper: Gripper, plane: SupportPlane | Non
                 intrinsics: Intrinsics | None = None,
                 bounds: tuple[int, int, int, int] | None = None, approach: str = "camera") -> GraspChecks:
     """The checks of one grasp (pixels of ``depth``, metres) against ``plane`` from ``fit_support``."""
-    elevation = elevation_for(plane, intrinsics, approach)
-    d = np.asarray(depth)
+    return _checks(grasp, np.asarray(depth), gripper, plane, intrinsics, bounds,
+                   elevation_for(plane, intrinsics, approach))
+
+
+def _checks(grasp: Grasp, d: np.ndarray, gripper: Gripper, plane: SupportPlane | None,
+            intrinsics: Intrinsics | None, bounds: tuple[int, int, int, int] | None,
+            elevation: Elevation) -> GraspChecks:
+    """``check_grasp`` with the approach's elevation given (``rank_grasps`` finds it once for all)."""
     bounds = bounds or (0, 0, d.shape[1], d.shape[0])
     top = robust_depth(d, grasp.x, grasp.y)
     scale = None if intrinsics is None or top is None else 0.5 * (intrinsics.fx + intrinsics.fy) / top
@@ -638,8 +645,8 @@ def rank_grasps(grasps, depth, gripper: Gripper, intrinsics: Intrinsics | None =
     d = np.asarray(depth)
     if plane == FIT_SUPPORT:
         plane = fit_support(d, bounds)
-    table_normal = elevation_for(plane, intrinsics, approach).normal
-    fitted = [fitted_to_gripper(g, d, gripper, intrinsics, table_normal) for g in grasps]
-    checked = [CheckedGrasp(g, check_grasp(g, d, gripper, plane, intrinsics, bounds, approach)) for g in fitted]
+    elevation = elevation_for(plane, intrinsics, approach)
+    fitted = [fitted_to_gripper(g, d, gripper, intrinsics, elevation.normal) for g in grasps]
+    checked = [CheckedGrasp(g, _checks(g, d, gripper, plane, intrinsics, bounds, elevation)) for g in fitted]
     # Stable sort: equal qualities keep the network's order.
     return sorted(checked, key=lambda c: (not c.checks.passed, -c.grasp.quality))
