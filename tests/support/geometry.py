@@ -1,4 +1,4 @@
-"""Rotations for the tests that check poses: a vector turned by a quaternion."""
+"""Geometry for the tests: a vector turned by a quaternion, and a tilted table with boxes ray-cast into depth."""
 import numpy as np
 
 
