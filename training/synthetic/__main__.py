@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--level-surround", type=_share, default=0.0, metavar="SHARE",
                    help="share of scenes with a smaller table and clutter of many colours level with it beyond "
                         "its edge: an edge in the colour alone (default 0: a floor well below the table)")
+    p.add_argument("--large-boxes", type=_share, default=0.0, metavar="SHARE",
+                   help="share of boxes drawn as packaged goods (a cereal or popcorn box: sides 12-30, 7-20 and "
+                        "3-8 cm, any of them up) instead of small flat ones (default 0)")
     p.add_argument("--contact-sheet", metavar="PATH", help="also write a PNG of the first scenes beside their grasps")
     p.add_argument("--workers", type=_positive_int, default=max(1, min(8, os.cpu_count() or 1)),
                    help="processes (default: the CPU count, at most 8); output does not depend on it")
@@ -85,7 +88,7 @@ def main(argv=None) -> int:
             summary = generate_dataset(args.out, args.n, args.seed, args.format, args.objects_min, args.objects_max,
                                        args.workers, args.contact_sheet, progress=bar.update,
                                        end_margin=args.end_margin, coloured_tables=args.coloured_tables,
-                                       level_surround=args.level_surround)
+                                       level_surround=args.level_surround, large_boxes=args.large_boxes)
     except (ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 1

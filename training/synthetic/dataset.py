@@ -50,7 +50,7 @@ def _worker(args):
 def generate_dataset(out, n: int, seed: int = 0, fmt: str = "cornell", objects_min: int = 1, objects_max: int = 4,
                      workers: int = 1, contact_sheet_path=None,
                      progress: Callable[[int], None] | None = None, end_margin: float = 0.0,
-                     coloured_tables: float = 0.0, level_surround: float = 0.0) -> dict:
+                     coloured_tables: float = 0.0, level_surround: float = 0.0, large_boxes: float = 0.0) -> dict:
     """Write ``n`` scenes under ``out``; returns a summary (scenes, grasps, path of the sheet)."""
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -62,7 +62,8 @@ def generate_dataset(out, n: int, seed: int = 0, fmt: str = "cornell", objects_m
         raise ValueError(f"--end-margin must be in [0, 0.5), got {end_margin}")
     config = SceneConfig(style=fmt, objects_min=objects_min, objects_max=objects_max,
                          gripper=replace(GRIPPERS[fmt], end_margin=end_margin),
-                         coloured_table_prob=coloured_tables, level_surround_prob=level_surround)
+                         coloured_table_prob=coloured_tables, level_surround_prob=level_surround,
+                         large_box_prob=large_boxes)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")

@@ -171,13 +171,25 @@ _EVALUATORS = {
 
 
 # ----------------------------------------------------------------------------- sampling
-def sample_object(rng: np.random.Generator, kind: str | None = None, size_scale: float = 1.0) -> ObjectSpec:
-    """Random object of ``kind`` (drawn by KIND_WEIGHTS when None); sizes in metres."""
+def sample_object(rng: np.random.Generator, kind: str | None = None, size_scale: float = 1.0,
+                  large_box_prob: float = 0.0) -> ObjectSpec:
+    """Random object of ``kind`` (drawn by KIND_WEIGHTS when None); sizes in metres.
+
+    ``large_box_prob``: the share of boxes drawn as packaged goods (a cereal or popcorn box) instead
+    of the small flat boxes. With 0 nothing extra is drawn from ``rng``, so scenes stay as they were.
+    """
     if kind is None:
         kind = str(rng.choice(KINDS, p=KIND_WEIGHTS / KIND_WEIGHTS.sum()))
     u = rng.uniform
     s = size_scale
-    if kind == "box":
+    if kind == "box" and large_box_prob > 0 and rng.random() < large_box_prob:
+        # Three sides as packaged goods have them, any one of them up: standing, on its side or flat.
+        sides = [u(0.12, 0.30) * s, u(0.07, 0.20) * s, u(0.03, 0.08) * s]
+        h = sides.pop(int(rng.integers(3)))
+        a, b = sorted(sides, reverse=True)
+        p = dict(half_a=a / 2, half_b=b / 2, h=h, corner=u(0.0, 0.1) * b / 2, bevel=u(0.001, 0.004))
+        radius = np.hypot(a, b) / 2
+    elif kind == "box":
         a, b = sorted([u(0.02, 0.20) * s, u(0.015, 0.09) * s], reverse=True)
         h = _log_uniform(rng, 0.006, 0.08)
         p = dict(half_a=a / 2, half_b=b / 2, h=h, corner=u(0.0, 0.45) * b / 2, bevel=u(0.001, 0.006))

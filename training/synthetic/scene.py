@@ -42,6 +42,7 @@ class SceneConfig:
     range_depth_prob: float = 0.5    # Cornell's d.tiff holds Euclidean range, a RealSense z-depth
     coloured_table_prob: float = 0.0  # a table of one saturated colour (coloured foam boards, mats)
     level_surround_prob: float = 0.0  # beyond the table's edge, clutter of many colours level with it
+    large_box_prob: float = 0.0      # share of boxes that are packaged goods, up to 30 cm (sample_object)
     gripper: GripperSpec | None = None  # None: the style's own (see GRIPPERS)
 
     def __post_init__(self) -> None:
@@ -53,7 +54,7 @@ class SceneConfig:
             object.__setattr__(self, "gripper", GRIPPERS[self.style])
         if self.objects_max > 12:
             raise ValueError(f"objects_max must be at most 12, got {self.objects_max}")
-        for name in ("coloured_table_prob", "level_surround_prob"):
+        for name in ("coloured_table_prob", "level_surround_prob", "large_box_prob"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value}")
@@ -362,7 +363,7 @@ def _place_objects(rng, config: SceneConfig, size_scale: float):
     spread = 0.03 if n == 1 else 0.05 + 0.025 * n
     specs, poses = [], []
     for _ in range(n):
-        spec = sample_object(rng, size_scale=size_scale * rng.uniform(1.0, 1.6))
+        spec = sample_object(rng, size_scale=size_scale * rng.uniform(1.0, 1.6), large_box_prob=config.large_box_prob)
         r = spread * math.sqrt(rng.random())
         a = rng.uniform(0, 2 * math.pi)
         specs.append(spec)
