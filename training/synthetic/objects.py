@@ -182,17 +182,18 @@ def sample_object(rng: np.random.Generator, kind: str | None = None, size_scale:
         kind = str(rng.choice(KINDS, p=KIND_WEIGHTS / KIND_WEIGHTS.sum()))
     u = rng.uniform
     s = size_scale
-    if kind == "box" and large_box_prob > 0 and rng.random() < large_box_prob:
-        # Three sides as packaged goods have them, any one of them up: standing, on its side or flat.
-        sides = [u(0.12, 0.30) * s, u(0.07, 0.20) * s, u(0.03, 0.08) * s]
-        h = sides.pop(int(rng.integers(3)))
-        a, b = sorted(sides, reverse=True)
-        p = dict(half_a=a / 2, half_b=b / 2, h=h, corner=u(0.0, 0.1) * b / 2, bevel=u(0.001, 0.004))
-        radius = np.hypot(a, b) / 2
-    elif kind == "box":
-        a, b = sorted([u(0.02, 0.20) * s, u(0.015, 0.09) * s], reverse=True)
-        h = _log_uniform(rng, 0.006, 0.08)
-        p = dict(half_a=a / 2, half_b=b / 2, h=h, corner=u(0.0, 0.45) * b / 2, bevel=u(0.001, 0.006))
+    if kind == "box":
+        if large_box_prob > 0 and rng.random() < large_box_prob:
+            # Three sides as packaged goods have them, any one of them up: standing, on its side or flat.
+            sides = [u(0.12, 0.30) * s, u(0.07, 0.20) * s, u(0.03, 0.08) * s]
+            h = sides.pop(int(rng.integers(3)))
+            a, b = sorted(sides, reverse=True)
+            corner_max, bevel_max = 0.1, 0.004
+        else:
+            a, b = sorted([u(0.02, 0.20) * s, u(0.015, 0.09) * s], reverse=True)
+            h = _log_uniform(rng, 0.006, 0.08)
+            corner_max, bevel_max = 0.45, 0.006
+        p = dict(half_a=a / 2, half_b=b / 2, h=h, corner=u(0.0, corner_max) * b / 2, bevel=u(0.001, bevel_max))
         radius = np.hypot(a, b) / 2
     elif kind == "cylinder":
         r = u(0.012, 0.045) * s
