@@ -33,10 +33,12 @@ FAST_RUNS = (("raw", "none", True, (1, 4)), ("raw", "none", False, (1, 4)), ("jp
 
 
 def grasp_request(rgb: bytes, depth: bytes, params: dict) -> dict:
-    """httpx keyword arguments of a multipart POST /grasp, one network pass (``rotations=1``: the
-    fast path the targets are about; the default, ``auto``, turns the default ROI four times)."""
+    """httpx keyword arguments of a multipart POST /grasp, one network pass over the centred 224 x 224
+    square (``roi=centre&rotations=1``: the fast path the targets are about; the defaults without
+    intrinsics, ``roi=peak&rotations=auto``, add a first look and turn the window four times)."""
     return {"files": {"rgb": ("rgb", rgb, "application/octet-stream"),
-                      "depth": ("depth", depth, "application/octet-stream")}, "params": {"rotations": "1", **params}}
+                      "depth": ("depth", depth, "application/octet-stream")},
+            "params": {"roi": "centre", "rotations": "1", **params}}
 
 
 def v2_request(batch: np.ndarray) -> dict:

@@ -16,11 +16,14 @@ from service.schemas import MAPS_ENCODING, STAGES, GraspOptions
 from service.settings import Settings
 
 # (upload kind, maps, checks, rotations, roi) of each row: the PNG pair as before, then the faster
-# uploads; roi None is the default (without intrinsics the centred 224 x 224 square at size 224; the
-# last row, a z-depth frame with its intrinsics, gets roi=auto&size=auto and rotations=auto).
-ROWS = (("png+png16", "none", True, 1, None), ("png+png16", MAPS_ENCODING, True, 1, None),
-        ("jpeg+png16", "none", True, 1, None), ("raw", "none", True, 1, None), ("raw", "none", False, 1, None),
-        ("raw", "none", True, 4, None), ("raw", "none", True, 1, "auto"), ("raw+camera", "none", True, "auto", None))
+# uploads, all on the centred 224 x 224 square at size 224; roi=auto at the box's own resolution; the
+# last two at POST /grasp's defaults (roi None): without intrinsics roi=peak (a first look, then the
+# window around its grasp) and rotations=auto, and a z-depth frame with its intrinsics, which gets
+# roi=auto&size=auto and rotations=auto.
+ROWS = (("png+png16", "none", True, 1, "centre"), ("png+png16", MAPS_ENCODING, True, 1, "centre"),
+        ("jpeg+png16", "none", True, 1, "centre"), ("raw", "none", True, 1, "centre"),
+        ("raw", "none", False, 1, "centre"), ("raw", "none", True, 4, "centre"), ("raw", "none", True, 1, "auto"),
+        ("raw", "none", True, "auto", None), ("raw+camera", "none", True, "auto", None))
 
 
 def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], threads: int, runs: int,
@@ -32,7 +35,7 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
     results = []
     for kind, maps, checks, rotations, roi in ROWS:
         rgb, depth, params = parts[kind]
-        where = {"roi": roi, "size": "native"} if roi else {}
+        where = {"roi": roi, "size": "native"} if roi == "auto" else {"roi": roi} if roi else {}
         options = GraspOptions(maps=maps, checks=checks, rotations=rotations, **where, **params)
         stages: list[dict] = []
         last = {}  # the latest answer only (with the maps each holds four 224 x 224 float16 maps in base64)
@@ -47,7 +50,7 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
         answer = last["answer"]  # what ran: rotations=auto and the defaults resolved
         results.append({
             "input": kind, "maps": maps, "checks": checks, "rotations": answer.rotations,
-            "roi": roi or ("auto (default with intrinsics)" if options.has_intrinsics else "default"),
+            "roi": roi or ("auto (default with intrinsics)" if options.has_intrinsics else "peak (default)"),
             "network_size": answer.size,
             "threads": threads,
             "wall": summarize(wall),

@@ -7,10 +7,11 @@ Everything runs through ``service.pipeline.predict_checked`` (the ONNX model thr
 ``service.runner.GraspRunner``, the checks and the ranking exactly as POST /grasp does after decoding).
 
 Realcam frames (``--root``, default ``$CFFGN_SAMPLE_DATA/realcam``: one folder per frame with
-``rgb.png``, ``depth.tiff`` and ``camera_info.yaml``, some with ``mask.png``), five views (``VIEWS``): the
+``rgb.png``, ``depth.tiff`` and ``camera_info.yaml``, some with ``mask.png``), six views (``VIEWS``): the
 centred 224 x 224 square (roi=centre), the whole frame at its own resolution (size=native) and at
 size=auto, and roi=auto (the square around the objects found in the depth, ``grasp.region``) at its
-own resolution and at size=auto, which is what POST /grasp does by default with the intrinsics.
+own resolution and at size=auto, which is what POST /grasp does by default with the intrinsics; and
+the frame posted without its intrinsics (POST /grasp's defaults then: roi=peak, checks in pixels).
 ``--resample F`` first resamples every frame (and its intrinsics) as a camera of F times the
 resolution would see it: what a fixed size costs on another camera.
 A top grasp is *sound* when its centre is on an object (``mask.png`` where the frame has one, else at
@@ -24,8 +25,8 @@ reported on its own for the frames that have masks.
 Cornell (``--cornell``, default ``$CFFGN_SAMPLE_DATA/cornell-dev/01``, pcdXXXXcpos.txt images), two
 windows (``CORNELL_WINDOWS``): the Cornell protocol's ROI (the 224 x 224 window centred on the mean
 of the labelled centres kept inside the image, at size 224, as training evaluates), and the image
-posted as it is (POST /grasp's default ROI without intrinsics, the centred square, which knows nothing
-of the labels);
+posted as it is (POST /grasp's default ROI without intrinsics, roi=peak: the window centred on the top
+grasp of a first look at the image's middle, which knows nothing of the labels);
 no intrinsics, so the checks are the pixel-space ones. A prediction succeeds when
 ``grasp.metric.grasp_success`` matches it to a labelled rectangle.
 
@@ -66,9 +67,12 @@ CORNELL_UNDER_SAMPLES = "cornell-dev/01"
 CORNELL_WINDOWS = ("labelled window", "posted as it is")
 # view name -> POST /grasp's roi and size; WHOLE_FRAME: 0,0,width,height
 WHOLE_FRAME = "whole"
+# UNCALIBRATED: the frame posted without its intrinsics (POST /grasp's defaults then: roi=peak, and
+# the checks in pixels), judged with them as every view is.
+UNCALIBRATED = "no intrinsics"
 VIEWS = {"centred square": {"roi": "centre"}, "whole frame": {"roi": WHOLE_FRAME, "size": "native"},
          "whole frame, size=auto": {"roi": WHOLE_FRAME, "size": "auto"}, "roi=auto": {"roi": "auto", "size": "native"},
-         "roi=auto, size=auto": {"roi": "auto", "size": "auto"}}
+         "roi=auto, size=auto": {"roi": "auto", "size": "auto"}, UNCALIBRATED: {}}
 TILE = (200, 150)  # contact sheet tile, width x height (a sheet of about 2 MB)
 SHEET_COLUMNS = 4  # frames per row (each frame: checks off | checks on)
 
@@ -146,8 +150,9 @@ def frame_options(frame: Frame, view: str, checks: bool, rotations: int | str = 
     if window.get("roi") == WHOLE_FRAME:
         window["roi"] = f"0,0,{width},{height}"
     k = frame.intrinsics
+    camera = {} if view == UNCALIBRATED else {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}
     return GraspOptions(**window, top_k=1, maps="none", checks=checks, rotations=rotations, approach=approach,
-                        fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy)
+                        **camera)
 
 
 def top_grasp(runner: GraspRunner, rgb, depth, options: GraspOptions, gripper: Gripper) -> tuple[Grasp | None, int]:

@@ -43,7 +43,7 @@ def _checks(row: dict) -> str:
 
 
 def pipeline_table(results: list[dict]) -> str:
-    rows = [[r["input"], r["maps"], _checks(r), r.get("rotations", 1), r.get("roi", "default"), r.get("network_size", "-"),
+    rows = [[r["input"], r["maps"], _checks(r), r.get("rotations", 1), r.get("roi", "centre"), r.get("network_size", "-"),
              r["threads"], *(f"{r['stages'][s]['median_ms']:.2f}" for s in STAGES), f"{r['wall']['p90_ms']:.2f}",
              f"{r['wall']['p99_ms']:.2f}"] for r in results]
     return _table(["input", "maps", "checks", "rotations", "roi", "network size", "threads", *STAGES[:-1],
@@ -145,7 +145,8 @@ def plot(report: dict, path: Path) -> None:
         panels.append(("Pipeline in process, 640 x 480 (ms)",
                        [(f"{r['input']}\n{r['maps'].split('-')[0]}, checks {_checks(r)}"
                          f"{', rot ' + str(r['rotations']) if r.get('rotations', 1) > 1 else ''}"
-                         f"{', roi ' + r['roi'] if r.get('roi', 'default') != 'default' else ''}", r["samples_ms"])
+                         f"{', roi ' + r['roi'] if r.get('roi', 'centre') not in ('default', 'centre') else ''}",
+                         r["samples_ms"])
                         for r in report["pipeline"]], False))
     if report.get("http"):
         panels.append(("HTTP end to end (ms)",

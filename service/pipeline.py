@@ -24,8 +24,8 @@ from service.errors import unprocessable
 from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decode_rgb
 from service.runner import (TRAINING_PIXELS_PER_METRE, GraspRunner, Prediction, Roi, auto_size, check_depth_units,
                             network_shape, padded)
-from service.schemas import (MAX_SIZE, BasePose, CameraPose, GraspCheckResults, GraspOptions, GraspResponse,
-                             GraspResult, MapsResult, ModelSummary, TablePose, Timing)
+from service.schemas import (MAX_SIZE, PEAK_LOOK_SIDE, BasePose, CameraPose, GraspCheckResults, GraspOptions,
+                             GraspResponse, GraspResult, MapsResult, ModelSummary, TablePose, Timing)
 
 CHECK_CANDIDATES = 10  # grasps the checks choose from (top_k where that is more)
 
@@ -105,9 +105,41 @@ def network_size(options: GraspOptions, roi: Roi, depth: np.ndarray) -> int:
     return size
 
 
+@dataclass
+class FirstLook:
+    """roi=peak's window and what finding it cost (the first look's stage timings, ms)."""
+
+    roi: Roi
+    timing_ms: dict[str, float]
+
+
+def first_look(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options: GraspOptions,
+               gripper: Gripper) -> FirstLook:
+    """roi=peak: the 224 x 224 window centred on the top grasp of one pass over the centred
+    ``PEAK_LOOK_SIDE`` square at the image's own resolution, with the request's checks (the centred
+    window where that finds no grasp, or where the window already covers the whole image).
+
+    The centred 224 square cuts objects that sit off the image's middle (Cornell's lie about 65 px
+    from it); the network, trained on windows centred on the objects, grasps best with the object
+    in the middle of its view. One pass over a somewhat wider square finds the object; a look at
+    the whole frame would also find the table's edges and the fixtures (docs/experiments.md)."""
+    height, width = depth.shape
+    window = Roi.default(width, height)
+    if (window.w, window.h) == (width, height):
+        return FirstLook(window, {})
+    search = Roi.default(width, height, PEAK_LOOK_SIDE)
+    look = options.model_copy(update={"roi": ",".join(map(str, search.as_list())), "size": "native",
+                                      "rotations": 1, "top_k": 1, "maps": "none"})
+    found = predict_checked(runner, rgb, depth, look, gripper)
+    if found.grasps:
+        top = found.grasps[0][0]
+        window = Roi.around(top.x, top.y, width, height)
+    return FirstLook(window, found.prediction.timing_ms)
+
+
 def request_roi(options: GraspOptions, depth: np.ndarray) -> Roi:
-    """The ROI asked for; with roi=auto the box around the objects, or the whole image where none is found;
-    with roi=centre the centred square."""
+    """The ROI asked for (roi=peak aside: ``first_look``); with roi=auto the box around the objects, or the
+    whole image where none is found; with roi=centre the centred square."""
     height, width = depth.shape
     if options.roi_is_auto:
         # With the intrinsics the box covers at least a training view's width of the table (224 px at
@@ -138,9 +170,10 @@ def check_turns_fit(rotations, roi: Roi, size: int) -> None:
 def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options: GraspOptions,
                     gripper: Gripper) -> CheckedPrediction:
     """Prediction, checks and ranking of one request on decoded images (what /grasp does after decoding)."""
-    start = time.perf_counter()
     check_depth_units(depth, options.depth_scale)
-    roi = request_roi(options, depth)
+    look = first_look(runner, rgb, depth, options, gripper) if options.roi_is_peak else None
+    start = time.perf_counter()
+    roi = look.roi if look else request_roi(options, depth)
     size = network_size(options, roi, depth)
     check_turns_fit(options.rotations, roi, size)
     choosing_ms = (time.perf_counter() - start) * 1000  # roi=auto's box and size=auto: preprocessing
@@ -148,6 +181,9 @@ def predict_checked(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, opt
     prediction = runner.predict(rgb, depth, roi, size, candidates, with_maps=options.maps != "none",
                                 rotations=options.rotations)
     prediction.timing_ms["preprocess"] += choosing_ms
+    if look:  # the first look's pass counts in each stage too
+        for stage, ms in look.timing_ms.items():
+            prediction.timing_ms[stage] += ms
     start = time.perf_counter()
     bounds = tuple(roi.as_list())
     # The checks need the support plane, and so does the pose from above the table, which

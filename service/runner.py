@@ -96,6 +96,13 @@ class Roi:
         w, h = min(side, width), min(side, height)
         return cls((width - w) // 2, (height - h) // 2, w, h)
 
+    @classmethod
+    def around(cls, x: float, y: float, width: int, height: int, side: int = CROP_SIZE) -> "Roi":
+        """The ``side`` x ``side`` square centred on (x, y), shifted to lie inside the image (and clipped
+        to it where it is smaller)."""
+        w, h = min(side, width), min(side, height)
+        return cls(int(round(min(max(x - w / 2, 0), width - w))), int(round(min(max(y - h / 2, 0), height - h))), w, h)
+
     def check_inside(self, width: int, height: int) -> None:
         if self.w <= 0 or self.h <= 0:
             raise PredictionError("invalid_roi", f"roi {self.as_list()} must have a positive width and height")

@@ -19,8 +19,12 @@ MapsChoice = Literal["none", "float16-base64"]  # the maps parameter: left out, 
 MAPS_CHOICES = get_args(MapsChoice)
 MAPS_ENCODING = MAPS_CHOICES[1]
 ROI_AUTO = "auto"  # the roi value that has the service find the objects in the depth (grasp.region)
-ROI_CENTRE = "centre"  # the centred 224 x 224 square (the default without intrinsics)
-ROI_PATTERN = r"^\s*(auto|centre|\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6})\s*$"
+ROI_CENTRE = "centre"  # the centred 224 x 224 square
+ROI_PEAK = "peak"  # the 224 x 224 square around a first look's top grasp (the default without intrinsics)
+# roi=peak's first look: one pass over the centred square of this side, wider than the 224 window, to
+# find the object to centre the window on (fixed before it was measured: docs/experiments.md).
+PEAK_LOOK_SIDE = 320
+ROI_PATTERN = r"^\s*(auto|centre|peak|\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6}\s*,\s*\d{1,6})\s*$"
 # The pattern is for the spec's readers; parse_roi checks it and says in words what it accepts.
 RoiString = Annotated[str, Field(json_schema_extra={"pattern": ROI_PATTERN})]
 SizeChoice = Literal["auto", "native"]
@@ -53,16 +57,20 @@ def is_auto_roi(value) -> bool:
     return isinstance(value, str) and value.strip() == ROI_AUTO
 
 
+def is_peak_roi(value) -> bool:
+    return isinstance(value, str) and value.strip() == ROI_PEAK
+
+
 def is_named_roi(value) -> bool:
-    return isinstance(value, str) and value.strip() in (ROI_AUTO, ROI_CENTRE)
+    return isinstance(value, str) and value.strip() in (ROI_AUTO, ROI_CENTRE, ROI_PEAK)
 
 
 def parse_roi(value) -> tuple[int, int, int, int] | None:
-    """The box of an ``x,y,w,h`` roi; None for no roi, ``auto`` and ``centre`` (chosen per image)."""
+    """The box of an ``x,y,w,h`` roi; None for no roi, ``auto``, ``centre`` and ``peak`` (chosen per image)."""
     if value is None or is_named_roi(value):
         return None
     if isinstance(value, str) and not re.fullmatch(ROI_PATTERN, value):  # say what is accepted, not the regex
-        raise ValueError(f"roi must be x,y,w,h in pixels, {ROI_AUTO} or {ROI_CENTRE}, got {value!r}")
+        raise ValueError(f"roi must be x,y,w,h in pixels, {ROI_AUTO}, {ROI_CENTRE} or {ROI_PEAK}, got {value!r}")
     numbers = _numbers(value, 4, "roi")
     if any(n != int(n) or n < 0 for n in numbers):
         raise ValueError(f"roi must be 4 non-negative integers x,y,w,h, got {numbers}")
@@ -87,11 +95,13 @@ class GraspParameters(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     roi: RoiString | None = Field(
-        None, examples=["208,128,224,224", ROI_AUTO, ROI_CENTRE],
+        None, examples=["208,128,224,224", ROI_AUTO, ROI_PEAK, ROI_CENTRE],
         description="x,y,w,h in pixels of the image as sent. 'auto': the square around the objects standing on "
                     "the support plane, found in the depth (objects touching the image's border are left out), or "
-                    "the whole image where none is found. 'centre': the centred 224 x 224 square. Default: 'auto' "
-                    "with the intrinsics (fx, fy, cx, cy), 'centre' without. The response's roi says which was used.",
+                    "the whole image where none is found. 'peak': the 224 x 224 square centred on the top grasp of "
+                    f"a first, one-pass look at the centred {PEAK_LOOK_SIDE} x {PEAK_LOOK_SIDE} square (the centred "
+                    "square where that finds none). 'centre': the centred 224 x 224 square. Default: 'auto' with "
+                    "the intrinsics (fx, fy, cx, cy), 'peak' without. The response's roi says which square was used.",
     )
     size: Annotated[int, Field(ge=32, le=MAX_SIZE, multiple_of=32)] | SizeChoice | None = Field(
         None, examples=[CROP_SIZE, "native", "auto"],
@@ -213,6 +223,11 @@ class GraspOptions(GraspParameters):
         return is_auto_roi(self.roi) if self.roi is not None else self.has_intrinsics
 
     @property
+    def roi_is_peak(self) -> bool:
+        """roi=peak, asked for or the default without the intrinsics."""
+        return is_peak_roi(self.roi) if self.roi is not None else not self.has_intrinsics
+
+    @property
     def size_choice(self) -> int | str:
         """size, its default resolved: with roi=auto (the default one or asked for) auto given the
         intrinsics, else native (the box keeps the camera's scale: resized to 224, measured worse on
@@ -247,8 +262,8 @@ class GraspJSONRequest(GraspOptions):
     roi: RoiString | Annotated[list[Annotated[int, Field(ge=0)]],
                                                           Field(min_length=4, max_length=4)] | None = Field(
         None, examples=[[208, 128, 224, 224], ROI_AUTO],
-        description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent, 'auto' or 'centre' (see the query "
-                    "parameter).")
+        description="[x, y, w, h] (or 'x,y,w,h') in pixels of the image as sent, 'auto', 'peak' or 'centre' (see the "
+                    "query parameter).")
     camera_to_base: str | Annotated[list[float], Field(min_length=16, max_length=16)] | None = Field(
         None, description="16 numbers, the row-major 4 x 4 camera-to-robot-base transform.")
 
@@ -360,7 +375,7 @@ class ModelSummary(BaseModel):
 class GraspResponse(BaseModel):
     grasps: list[GraspResult] = Field(description="Best first; empty when no grasp is above the quality threshold.")
     roi: list[int] = Field(description="[x, y, w, h] the network saw, in pixels of the image as sent (the chosen "
-                                       "one with roi=auto).")
+                                       "one with roi=auto and roi=peak).")
     size: int = Field(description="The network size the ROI was scaled to (the chosen one with size=auto or native).")
     rotations: int = Field(description="The quarter turns the maps were averaged over, 1 or 4 (the chosen one "
                                        "with rotations=auto).")

@@ -30,5 +30,6 @@ def test_the_camera_upload_gets_post_grasps_defaults_for_a_camera():
     assert {"fx", "fy", "cx", "cy"} <= set(params) and "raw+camera" not in request_parts(rgb, depth)
     runner = GraspRunner(DEFAULT_MODEL, threads=1)
     answer = handle_grasp(runner, rgb_part, depth_part, GraspOptions(maps="none", **params), Settings().max_pixels)
-    centred = handle_grasp(runner, *parts["raw"][:2], GraspOptions(maps="none", **parts["raw"][2]), Settings().max_pixels)
+    centred = handle_grasp(runner, *parts["raw"][:2], GraspOptions(maps="none", roi="centre", **parts["raw"][2]),
+                           Settings().max_pixels)
     assert centred.roi == [208, 128, 224, 224] and answer.roi != centred.roi  # the objects' square, not the centre

@@ -11,7 +11,7 @@ from __future__ import annotations
 import cv2
 import pytest
 
-from bench.realcam import (CORNELL_WINDOWS, SAMPLE_ENV, VIEWS, frame_options, main, read_frames, run_cornell, run_realcam,
+from bench.realcam import (CORNELL_WINDOWS, SAMPLE_ENV, UNCALIBRATED, VIEWS, frame_options, main, read_frames, run_cornell, run_realcam,
                            wilson_interval)
 from grasp.checks import Gripper
 from service.pipeline import predict_checked
@@ -96,6 +96,9 @@ def test_checks_make_more_top_grasps_sound_on_real_frames(sample_data, runner):
     # In the centred square, the single objects near the middle are found too.
     posted = [v for _, v, _ in results["centred square", True] if v.by_mask]
     assert len(posted) == 2 and all(v.on_object for v in posted), posted
+    # Posted without the intrinsics (roi=peak, the checks in pixels) as well.
+    uncalibrated = [v for _, v, _ in results[UNCALIBRATED, True] if v.by_mask]
+    assert len(uncalibrated) == 2 and all(v.on_object for v in uncalibrated), uncalibrated
     # Where the judge's tests are the checks' own (frames without a mask), a sound top grasp with the
     # checks on is one that passed them: a frame with no passing candidate has none. (On a masked
     # frame the judge goes by the mask, so a grasp on the object that fails, say, in_image is sound.)
@@ -131,7 +134,7 @@ def test_checks_keep_the_cornell_top1_accuracy(sample_data, runner):
     assert all(len(hits) == 49 for hits in results.values())
     labelled, posted = CORNELL_WINDOWS
     assert sum(results[labelled, True]) >= 27 and sum(results[labelled, True]) >= sum(results[labelled, False]) - 2
-    # The default centred square knows nothing of where the labels are: it scores less than their window.
+    # The default (roi=peak) knows nothing of where the labels are: it scores no more than their window.
     assert 20 <= sum(results[posted, True]) <= sum(results[labelled, True]), results
 
 

@@ -142,13 +142,13 @@ def test_grasp_comes_back_in_the_pixels_of_the_image_as_sent(client, scene, roi,
     rgb, depth = scene
     # rotations=1: the controlled model's constant angle is blind to orientation (the turns cancel it).
     params = {"size": size, "rotations": 1} | ({"roi": roi} if roi else {})
-    if roi is None:  # the default ROI is the centred 224 x 224 square: move the disc into it
+    if roi is None:  # the default ROI (no intrinsics: roi=peak) is the 224 x 224 square centred on the disc
         rgb, depth = disc_scene(centre=(330, 250))
     response = post_files(client, png(rgb), depth_png(depth), **params)
     assert response.status_code == 200, response.text
     result = response.json()
     centre = CENTRE if roi else (330, 250)
-    box = [int(v) for v in roi.split(",")] if roi else [208, 128, 224, 224]
+    box = [int(v) for v in roi.split(",")] if roi else [330 - 112, 250 - 112, 224, 224]
     scale = size / max(box[2], box[3])
     best = result["grasps"][0]
     assert abs(best["x"] - centre[0]) < 1.5 and abs(best["y"] - centre[1]) < 1.5, best

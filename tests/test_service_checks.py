@@ -331,10 +331,38 @@ def test_roi_auto_falls_back_to_the_whole_image(client):
     assert result["roi"] == [0, 0, 640, 480] and result["size"] == 320
 
 
+def test_roi_peak_the_default_without_intrinsics_centres_the_window_on_the_first_looks_grasp(client):
+    # The disc lies left of the centred 224 x 224 square (x 208-431) but inside the centred 320 one.
+    rgb, depth = scene([(180, 300, 200)])
+    centred = post(client, rgb, depth, roi="centre").json()
+    assert centred["roi"] == [208, 128, 224, 224] and all(abs(g["x"] - 180) > 20 for g in centred["grasps"])
+    for params in ({}, {"roi": "peak"}):
+        found = post(client, rgb, depth, **params).json()
+        assert found["roi"] == [180 - 112, 300 - 112, 224, 224] and found["size"] == 224
+        best = found["grasps"][0]
+        assert round(best["x"]) == 180 and round(best["y"]) == 300 and best["checked_ok"]
+        timing = found["timing_ms"]   # the first look counts in the stages, once: they add up
+        stages = sum(timing[s] for s in ("decode", "preprocess", "inference", "postprocess"))
+        assert 0.8 * timing["total"] <= stages <= timing["total"] * 1.001
+    # The window is shifted to lie inside the image, and the intrinsics' default stays roi=auto.
+    rgb, depth = scene([(170, 100, 200)])
+    assert post(client, rgb, depth).json()["roi"] == [170 - 112, 0, 224, 224]
+    camera = {"fx": 600, "fy": 600, "cx": 320, "cy": 240}
+    assert post(client, rgb, depth, **camera).json()["roi"] != post(client, rgb, depth, roi="peak", **camera).json()["roi"]
+
+
+def test_roi_peak_falls_back_to_the_centred_square(client):
+    rgb, depth = scene([(30, 30, 200)])   # outside the first look's 320 square: it finds nothing
+    assert post(client, rgb, depth).json()["roi"] == [208, 128, 224, 224]
+    small_rgb, small_depth = rgb[:200, :220], depth[:200, :220]   # the window is the whole image: one pass
+    answer = post(client, small_rgb, small_depth, roi="peak").json()
+    assert answer["roi"] == [0, 0, 220, 200] and [round(g["x"]) for g in answer["grasps"]] == [30]
+
+
 @pytest.mark.parametrize("roi", ["automatic", "auto,1", "AUTO2", "", "centr", "1,2,3"])
 def test_bad_roi_values_are_a_clear_422(client, blocked_scene, roi):
     response = post(client, *blocked_scene, roi=roi)
-    assert_parameter_error(response, f"roi must be x,y,w,h in pixels, auto or centre, got {roi!r}")
+    assert_parameter_error(response, f"roi must be x,y,w,h in pixels, auto, centre or peak, got {roi!r}")
     assert "Value error" not in response.json()["detail"] and "pattern" not in response.json()["detail"]
 
 
