@@ -27,7 +27,7 @@ PARAMETERS = {
     "top_k": 3,
     # A camera stream sends whole frames: by default the network sees the square around the objects
     # found in the depth, scaled by the camera_info's intrinsics to the training views' pixels per metre.
-    "roi": "auto",                 # x,y,w,h in pixels, "auto" or "centre" (the centred 224 x 224 square)
+    "roi": "auto",                 # x,y,w,h in pixels, "auto", "peak" or "centre" (docs/service.md)
     "size": "auto",                # the ROI's longer side at the network (e.g. "224"), "native" or "auto"
                                    # (a string parameter, so that all three can be set)
     "rotations": "auto",           # "1", "4" or "auto" (4 for network inputs up to 256 x 256 pixels)

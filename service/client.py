@@ -33,8 +33,9 @@ from service.schemas import GraspResponse, GraspResult, parse_transform
 API_KEY_HEADER = "X-API-Key"
 DEFAULT_TIMEOUT = 30.0
 # POST /grasp's roi and size, as the command-line clients (this one and `cffgn`) describe them
-ROI_HELP = ("x,y,w,h in pixels; auto: the square around the objects found in the depth; centre: the centred "
-            "224 x 224 square (default: auto with the intrinsics, centre without)")
+ROI_HELP = ("x,y,w,h in pixels; auto: the square around the objects found in the depth; peak: the 224 x 224 "
+            "square centred on the top grasp of a first look at the image's middle; centre: the centred 224 x 224 "
+            "square (default: auto with the intrinsics, peak without)")
 SIZE_HELP = ("the ROI's longer side at the network (a multiple of 32), native (the ROI's own resolution) or auto "
              "(by the intrinsics); default with roi=auto: auto given the intrinsics, else native; otherwise 224")
 PNG_FAST = (cv2.IMWRITE_PNG_COMPRESSION, 1)  # lossless either way; level 1 is several times quicker

@@ -60,8 +60,12 @@ def test_predict_prints_what_post_grasp_answers(frame, capsys):
     box = object_region(read_depth(frame / "depth.tiff"))  # with a camera the default is roi=auto
     assert box is not None and offline["roi"] == list(box), "the frame's objects were not found"
     code, out, err = run(capsys, "predict", frame / "rgb.png", frame / "depth.tiff", "--json")
-    centred = json.loads(out)  # without one, the centred square, turned (rotations=auto)
-    assert code == 0 and centred["roi"] == [208, 128, 224, 224] and centred["rotations"] == 4, err
+    peak = json.loads(out)  # without one, roi=peak: a 224 square inside the frame, turned (rotations=auto)
+    x, y, w, h = peak["roi"]
+    assert code == 0 and (w, h) == (224, 224) and 0 <= x <= 640 - w and 0 <= y <= 480 - h, err
+    assert peak["rotations"] == 4
+    code, out, err = run(capsys, "predict", frame / "rgb.png", frame / "depth.tiff", "--roi", "centre", "--json")
+    assert code == 0 and json.loads(out)["roi"] == [208, 128, 224, 224], err
     code, out, err = run(capsys, "predict", frame / "rgb.png", frame / "depth.tiff", "--rotations", "1", "--json")
     assert code == 0 and json.loads(out)["rotations"] == 1, err
 
@@ -144,7 +148,7 @@ def test_text_output(frame, capsys):
     (["--fx", "600", "--fy", "600", "--cx", "1", "--cy", "1", "--camera-info", "x.yaml"], "either --camera-info or"),
     (["--camera-info", "missing.yaml"], "no such camera file: missing.yaml"),
     (["--top-k", "0"], "top_k: Input should be greater than or equal to 1"),
-    (["--roi", "1,2,3"], "roi: roi must be x,y,w,h in pixels, auto or centre, got '1,2,3'"),
+    (["--roi", "1,2,3"], "roi: roi must be x,y,w,h in pixels, auto, centre or peak, got '1,2,3'"),
     (["--rotations", "2"], "rotations must be one of 1, 4 or auto, got 2"),
     (["--model", "missing.onnx"], "model file not found: missing.onnx"),
 ])

@@ -62,16 +62,17 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
     for row in report["model_only"]:
         assert row["batch1"]["n"] == 3 and row["batch1"]["median_ms"] > 0 and row["macs"] > 0
     assert [(p["input"], p["maps"], p["checks"], p["rotations"], p["roi"]) for p in report["pipeline"]] == [
-        ("png+png16", "none", True, 1, "default"), ("png+png16", "float16-base64", True, 1, "default"),
-        ("jpeg+png16", "none", True, 1, "default"), ("raw", "none", True, 1, "default"),
-        ("raw", "none", False, 1, "default"), ("raw", "none", True, 4, "default"), ("raw", "none", True, 1, "auto"),
+        ("png+png16", "none", True, 1, "centre"), ("png+png16", "float16-base64", True, 1, "centre"),
+        ("jpeg+png16", "none", True, 1, "centre"), ("raw", "none", True, 1, "centre"),
+        ("raw", "none", False, 1, "centre"), ("raw", "none", True, 4, "centre"), ("raw", "none", True, 1, "auto"),
+        ("raw", "none", True, 4, "peak (default)"),  # a 224 window: turned
         ("raw+camera", "none", True, 4, "auto (default with intrinsics)")]  # the box turned: at most 256 px
     camera = report["pipeline"][-1]
     assert camera["network_size"] != 224 and camera["network_size"] % 32 == 0  # size=auto, not the default 224
     for row in report["pipeline"]:
         assert row["stages"]["total"]["median_ms"] >= row["stages"]["inference"]["median_ms"] > 0
     raw = {p["checks"]: p for p in report["pipeline"]
-           if p["input"] == "raw" and p["rotations"] == 1 and p["roi"] == "default"}
+           if p["input"] == "raw" and p["rotations"] == 1 and p["roi"] == "centre"}
     png = report["pipeline"][0]
     assert raw[True]["stages"]["decode"]["median_ms"] < png["stages"]["decode"]["median_ms"]
     runs = report["http"]["runs"]
