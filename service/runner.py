@@ -39,6 +39,9 @@ EDGE_MARGIN = 8  # network pixels at CROP_SIZE where no grasp centre may lie (se
 # 0.7-1.25 m away: about 595 px/m, the median) zoomed by the augmentation's 85 % crop (1 / 0.85):
 # about 700 px/m at the objects (tests/test_synthetic.py recomputes it from the generator).
 TRAINING_PIXELS_PER_METRE = 700.0
+# The width of the frames the shipped model was trained on (Cornell's, and the generator's cameras,
+# whose fx scales with the width). Without intrinsics a frame is taken to have their field of view.
+TRAINING_FRAME_WIDTH = 640
 
 
 class PredictionError(ValueError):
@@ -154,18 +157,46 @@ def back_to_image(roi: Roi, scale: tuple[float, float]) -> np.ndarray:
     return np.array([[1 / sx, 0.0, roi.x + 0.5 / sx - 0.5], [0.0, 1 / sy, roi.y + 0.5 / sy - 0.5]])
 
 
+def median_depth(depth: np.ndarray, roi: Roi) -> float | None:
+    """The median of ``roi``'s valid depth (metres); None where it has none."""
+    crop = depth[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
+    valid = crop[~hole_mask(crop)]
+    return float(np.median(valid)) if valid.size else None
+
+
 def auto_size(roi: Roi, depth: np.ndarray, fx: float, largest: int) -> int:
     """The network size giving the ROI's median depth ``TRAINING_PIXELS_PER_METRE``, a multiple of
     ``SIZE_MULTIPLE`` in ``[SIZE_MULTIPLE, largest]``."""
-    crop = depth[roi.y:roi.y + roi.h, roi.x:roi.x + roi.w]
-    valid = crop[~hole_mask(crop)]
-    if valid.size == 0:
+    z = median_depth(depth, roi)
+    if z is None:
         raise no_valid_depth(roi)
-    metres_per_pixel = float(np.median(valid)) / fx
+    metres_per_pixel = z / fx
     wanted = max(roi.w, roi.h) * metres_per_pixel * TRAINING_PIXELS_PER_METRE
     # Clamped before rounding: an absurd fx makes ``wanted`` 0 or infinite.
     steps = min(max(wanted / SIZE_MULTIPLE, 1.0), largest // SIZE_MULTIPLE)
     return int(round(steps)) * SIZE_MULTIPLE
+
+
+def window_side(depth: np.ndarray, roi: "Roi", fx: float | None, network_side: int) -> int:
+    """The side in image pixels of the square that the network sees at the scale it was trained at
+    when resized to ``network_side`` pixels, at least SIZE_MULTIPLE (``Roi`` clips it to the image).
+
+    With the focal length ``fx``: ``TRAINING_PIXELS_PER_METRE`` at ``roi``'s median depth (the whole
+    image's where ``roi`` holds none). Without it the distance cannot be turned into pixels, so only
+    a higher resolution is undone: the training frames' field of view over ``width`` pixels instead
+    of ``TRAINING_FRAME_WIDTH`` (a 1280-wide frame gets twice the window). A narrower image keeps
+    ``network_side``: it may as well be a crop (a 224 x 224 one is the whole window), which zooming
+    in would cut."""
+    height, width = depth.shape
+    if fx is None:
+        side = network_side * max(width / TRAINING_FRAME_WIDTH, 1.0)
+    else:
+        whole = Roi(0, 0, width, height)
+        z = median_depth(depth, roi) or median_depth(depth, whole)  # a square of holes: the frame's depth
+        if z is None:
+            raise no_valid_depth(whole)
+        side = network_side / TRAINING_PIXELS_PER_METRE * fx / z  # metres, then pixels
+    return int(round(min(max(side, SIZE_MULTIPLE), max(width, height))))
 
 
 def edge_band(roi: Roi, image_shape: tuple[int, int], shape: tuple[int, int], padded_shape: tuple[int, int],

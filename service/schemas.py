@@ -100,7 +100,9 @@ class GraspParameters(BaseModel):
                     "the support plane, found in the depth (objects touching the image's border are left out), or "
                     "the whole image where none is found. 'peak': the 224 x 224 square centred on the top grasp of "
                     f"a first, one-pass look at the centred {PEAK_LOOK_SIDE} x {PEAK_LOOK_SIDE} square (the centred "
-                    "square where that finds none). 'centre': the centred 224 x 224 square. Default: 'auto' with "
+                    "square where that finds none; both sides are for images up to 640 pixels wide, scaled by the "
+                    "width over 640 for wider ones, and with the intrinsics set by the depth at the training's "
+                    "~700 pixels per metre). 'centre': the centred 224 x 224 square. Default: 'auto' with "
                     "the intrinsics (fx, fy, cx, cy), 'peak' without. The response's roi says which square was used.",
     )
     size: Annotated[int, Field(ge=32, le=MAX_SIZE, multiple_of=32)] | SizeChoice | None = Field(

@@ -351,6 +351,37 @@ def test_roi_peak_the_default_without_intrinsics_centres_the_window_on_the_first
     assert post(client, rgb, depth, **camera).json()["roi"] != post(client, rgb, depth, roi="peak", **camera).json()["roi"]
 
 
+def test_roi_peak_sizes_its_windows_at_the_training_scale(client):
+    rgb, depth = scene([(180, 300, 200)])
+    # Twice the resolution without intrinsics: twice the window (and look), resized to 224.
+    big_rgb, big_depth = (cv2.resize(a, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) for a in (rgb, depth))
+    found = post(client, big_rgb, big_depth).json()
+    x, y, w, h = found["roi"]
+    assert (w, h, found["size"]) == (448, 448, 224)
+    assert abs(x + 224 - 360.5) <= 1 and abs(y + 224 - 600.5) <= 1   # the disc, at twice its coordinates
+    best = found["grasps"][0]
+    assert abs(best["x"] - 360.5) < 1.5 and abs(best["y"] - 600.5) < 1.5 and best["checked_ok"]
+    # The same grasp as at the training's resolution, in twice the pixels.
+    small = post(client, rgb, depth).json()["grasps"][0]
+    assert best["length"] == pytest.approx(2 * small["length"], rel=0.05)
+    # With the intrinsics: 0.32 m (224 network pixels at 700 px/m) at the table's depth, the median
+    # of the centred 320 square; the look finds the disc, and the window is centred on it.
+    found = post(client, rgb, depth, roi="peak", fx=600, fy=600, cx=320, cy=240).json()
+    side = round(224 / 700 * 600 / TABLE)
+    assert found["roi"] == [180 - side // 2, 300 - side // 2, side, side] and found["size"] == 224
+    # Holes over the whole centred 320 square: the frame's depth sizes the windows; no depth at all
+    # is a clear 422.
+    holed = depth.copy()
+    holed[80:400, 160:480] = 0
+    assert post(client, rgb, holed, roi="peak", fx=600, fy=600, cx=320, cy=240).json()["roi"][2] == side
+    empty = post(client, rgb, np.zeros_like(depth), roi="peak", fx=600, fy=600, cx=320, cy=240)
+    assert empty.status_code == 422 and empty.json()["error"] == "no_valid_depth", empty.text
+    # A narrower image than the training's may be a crop: its window is not shrunk.
+    rgb, depth = scene([(180, 150, 200)])
+    crop = post(client, rgb[:240, :320], depth[:240, :320]).json()
+    assert crop["roi"] == [180 - 112, 240 - 224, 224, 224] and round(crop["grasps"][0]["x"]) == 180
+
+
 def test_roi_peak_falls_back_to_the_centred_square(client):
     rgb, depth = scene([(30, 30, 200)])   # outside the first look's 320 square: it finds nothing
     assert post(client, rgb, depth).json()["roi"] == [208, 128, 224, 224]

@@ -182,3 +182,16 @@ def test_the_services_training_scale_is_the_generators():
     cameras = [_sample_camera(rng, "cornell", 640, 480) for _ in range(2000)]
     seen = [c.fx / np.linalg.norm(c.centre) / AugmentConfig().crop_fraction for c in cameras]  # objects at the origin
     assert abs(np.median(seen) / TRAINING_PIXELS_PER_METRE - 1) < 0.05, np.median(seen)
+
+
+def test_the_services_training_frame_width_is_the_generators():
+    """roi=peak without intrinsics scales its windows by the width over ``TRAINING_FRAME_WIDTH``: the
+    training frames' width, at which the generator's focal lengths are given (they scale with it)."""
+    from service.runner import TRAINING_FRAME_WIDTH
+    from training.data.cornell import CORNELL_SHAPE
+    from training.synthetic.scene import _sample_camera
+
+    assert TRAINING_FRAME_WIDTH == CORNELL_SHAPE[1]
+    at_training, twice = (_sample_camera(np.random.default_rng(3), "cornell", TRAINING_FRAME_WIDTH * k, 480 * k)
+                          for k in (1, 2))
+    assert twice.fx == pytest.approx(2 * at_training.fx) and twice.fy == pytest.approx(2 * at_training.fy)
