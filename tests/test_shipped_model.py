@@ -129,12 +129,12 @@ def test_real_samples_are_scored(sample_data, capsys):
     assert result["n"] == 2 and result["trained_on"] == ["cornell:data/synthetic"]
 
 
-@pytest.mark.parametrize("rotations, at_least", [(1, 28), ("auto", 36)])
+@pytest.mark.parametrize("rotations, at_least", [(1, 33), ("auto", 39)])
 def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least):
-    # What a client gets posting the 49 development images with no ROI: the centred 224 x 224
-    # square, checks on. Measured: 34 of 49 in one pass, 38 with the default rotations=auto (four
-    # turns at this size); the bound on auto sits between them, so a default that stopped turning
-    # such windows fails here.
+    # What a client gets posting the 49 development images with no ROI: roi=peak, the 224 x 224
+    # window around a first look's top grasp, checks on. Measured: 36 of 49 in one pass, 41 with
+    # the default rotations=auto (four turns at this size; the centred square gave 34 and 38): the
+    # bound on auto fails a default that stopped turning such windows or went back to the centre.
     from grasp.checks import Gripper
     from grasp.metric import grasp_success
     from service.pipeline import predict_checked
@@ -181,4 +181,27 @@ def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, ap
                                  GraspOptions(maps="none", fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, approach=approach),
                                  gripper)
         sound += judge(result.grasps[0][0] if result.grasps else None, frame, gripper, approach).sound
+    assert sound >= at_least
+
+
+@pytest.mark.parametrize("factor, at_least", [(1.0, 13), (2.0, 11)])
+def test_real_camera_frames_posted_without_their_intrinsics(sample_data, factor, at_least):
+    # A client that sends no intrinsics gets roi=peak with the checks in pixels; judged with the
+    # intrinsics. Measured: 15 of 19 at the frames' own resolution and 13 at twice it (its windows
+    # scaled by the width over 640); fixed 224 and 320 windows gave 8 at twice the resolution.
+    from bench.realcam import judge, read_frames, resampled
+    from grasp.checks import Gripper
+    from service.pipeline import predict_checked
+    from service.runner import GraspRunner
+    from service.schemas import GraspOptions
+
+    root = sample_data / "realcam"
+    if not root.is_dir():
+        pytest.skip(f"{root} is not there")
+    runner, gripper = GraspRunner(ONNX, threads=1), Gripper()
+    sound = 0
+    for frame in read_frames(root):
+        frame = frame if factor == 1.0 else resampled(frame, factor)
+        result = predict_checked(runner, frame.rgb, frame.depth, GraspOptions(maps="none"), gripper)
+        sound += judge(result.grasps[0][0] if result.grasps else None, frame, gripper).sound
     assert sound >= at_least
