@@ -23,7 +23,7 @@ from grasp.region import object_region
 from service.errors import unprocessable
 from service.images import decode_depth, decode_raw_depth, decode_raw_rgb, decode_rgb
 from service.runner import (TRAINING_PIXELS_PER_METRE, GraspRunner, Prediction, Roi, auto_size, check_depth_units,
-                            network_shape, padded, window_side)
+                            network_shape, padded, training_scale, window_side)
 from service.schemas import (MAX_SIZE, PEAK_LOOK_SIDE, BasePose, CameraPose, GraspCheckResults, GraspOptions,
                              GraspResponse, GraspResult, MapsResult, ModelSummary, TablePose, Timing)
 
@@ -118,21 +118,21 @@ def first_look(runner: GraspRunner, rgb: np.ndarray, depth: np.ndarray, options:
     """roi=peak: the 224 x 224 window centred on the top grasp of one pass over the centred
     ``PEAK_LOOK_SIDE`` square at ``PEAK_LOOK_SIDE`` network pixels, with the request's checks (the
     centred window where that finds no grasp, or where the window already covers the whole image).
-    Both sides are image pixels at the training's scale (``window_side``).
+    Both sides are image pixels at the training's scale (``training_scale``).
 
     The centred 224 square cuts objects that sit off the image's middle (Cornell's lie about 65 px
     from it); the network, trained on windows centred on the objects, grasps best with the object
     in the middle of its view. One pass over a somewhat wider square finds the object; a look at
     the whole frame would also find the table's edges and the fixtures (docs/experiments.md)."""
     height, width = depth.shape
-    # Both squares at the training's scale (window_side): fixed pixel sizes would zoom into frames
-    # from cameras of a higher resolution than the training's.
-    centre = Roi.default(width, height, PEAK_LOOK_SIDE)
-    side = window_side(depth, centre, options.fx, CROP_SIZE)
+    # Both squares at the training's scale: fixed pixel sizes would zoom into frames from cameras
+    # of a higher resolution than the training's.
+    scale = training_scale(depth, Roi.default(width, height, PEAK_LOOK_SIDE), options.fx)
+    side = window_side(scale, CROP_SIZE, depth.shape)
     window = Roi.default(width, height, side)
     if (window.w, window.h) == (width, height):
         return FirstLook(window, {})
-    search = Roi.default(width, height, window_side(depth, centre, options.fx, PEAK_LOOK_SIDE))
+    search = Roi.default(width, height, window_side(scale, PEAK_LOOK_SIDE, depth.shape))
     look = options.model_copy(update={"roi": ",".join(map(str, search.as_list())), "size": PEAK_LOOK_SIDE,
                                       "rotations": 1, "top_k": 1, "maps": "none"})
     found = predict_checked(runner, rgb, depth, look, gripper)

@@ -177,26 +177,29 @@ def auto_size(roi: Roi, depth: np.ndarray, fx: float, largest: int) -> int:
     return int(round(steps)) * SIZE_MULTIPLE
 
 
-def window_side(depth: np.ndarray, roi: "Roi", fx: float | None, network_side: int) -> int:
-    """The side in image pixels of the square that the network sees at the scale it was trained at
-    when resized to ``network_side`` pixels, at least SIZE_MULTIPLE (``Roi`` clips it to the image).
+def training_scale(depth: np.ndarray, roi: Roi, fx: float | None) -> float:
+    """Image pixels per network pixel at which the network sees the scale it was trained at.
 
     With the focal length ``fx``: ``TRAINING_PIXELS_PER_METRE`` at ``roi``'s median depth (the whole
     image's where ``roi`` holds none). Without it the distance cannot be turned into pixels, so only
-    a higher resolution is undone: the training frames' field of view over ``width`` pixels instead
-    of ``TRAINING_FRAME_WIDTH`` (a 1280-wide frame gets twice the window). A narrower image keeps
-    ``network_side``: it may as well be a crop (a 224 x 224 one is the whole window), which zooming
-    in would cut."""
+    a higher resolution is undone: the training frames' field of view over the image's width instead
+    of ``TRAINING_FRAME_WIDTH`` (a 1280-wide frame: 2). A narrower image keeps 1: it may as well be
+    a crop (a 224 x 224 one is the whole window), which zooming in would cut."""
     height, width = depth.shape
     if fx is None:
-        side = network_side * max(width / TRAINING_FRAME_WIDTH, 1.0)
-    else:
-        whole = Roi(0, 0, width, height)
-        z = median_depth(depth, roi) or median_depth(depth, whole)  # a square of holes: the frame's depth
-        if z is None:
-            raise no_valid_depth(whole)
-        side = network_side / TRAINING_PIXELS_PER_METRE * fx / z  # metres, then pixels
-    return int(round(min(max(side, SIZE_MULTIPLE), max(width, height))))
+        return max(width / TRAINING_FRAME_WIDTH, 1.0)
+    whole = Roi(0, 0, width, height)
+    z = median_depth(depth, roi) or median_depth(depth, whole)  # a square of holes: the frame's depth
+    if z is None:
+        raise no_valid_depth(whole)
+    return fx / (z * TRAINING_PIXELS_PER_METRE)
+
+
+def window_side(scale: float, network_side: int, image_shape: tuple[int, int]) -> int:
+    """The side in image pixels of the square resized to ``network_side`` at ``scale`` (image pixels
+    per network pixel), at least SIZE_MULTIPLE and at most the image's longer side (``Roi`` clips
+    it to the image)."""
+    return int(round(min(max(network_side * scale, SIZE_MULTIPLE), max(image_shape))))
 
 
 def edge_band(roi: Roi, image_shape: tuple[int, int], shape: tuple[int, int], padded_shape: tuple[int, int],

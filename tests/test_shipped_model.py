@@ -155,14 +155,9 @@ def test_real_cornell_images_posted_as_they_are(sample_data, rotations, at_least
     assert len(images) == 49 and correct >= at_least
 
 
-@pytest.mark.parametrize("factor, approach, at_least", [(1.0, "camera", 15), (2.0, "camera", 14), (1.0, "table", 16)])
-def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, approach, at_least):
-    # What a robot gets posting its frames with the intrinsics and no ROI: the square around the
-    # objects found in the depth at the training pixels per metre (roi=auto&size=auto), checks on.
-    # Measured: 16 of 19 sound top grasps at the frames' own resolution and 16 as a camera of twice
-    # the resolution sees them; the old default (the centred 224 x 224 square) 15 and 4: the bound at
-    # twice the resolution fails a default that fell back to the centred square. Checked and judged
-    # for the pose from above the table: 17 (16 with heights along the optical axis, as before).
+def sound_real_frames(sample_data, factor: float, with_intrinsics: bool, approach: str = "camera") -> int:
+    """How many of the real camera frames (resampled by ``factor``) get a physically sound top grasp
+    from POST /grasp's defaults, checks on, posted with or without their intrinsics (judged with them)."""
     from bench.realcam import judge, read_frames, resampled
     from grasp.checks import Gripper
     from service.pipeline import predict_checked
@@ -177,11 +172,22 @@ def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, ap
     for frame in read_frames(root):
         frame = frame if factor == 1.0 else resampled(frame, factor)
         k = frame.intrinsics
+        camera = dict(fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy) if with_intrinsics else {}
         result = predict_checked(runner, frame.rgb, frame.depth,
-                                 GraspOptions(maps="none", fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, approach=approach),
-                                 gripper)
+                                 GraspOptions(maps="none", approach=approach, **camera), gripper)
         sound += judge(result.grasps[0][0] if result.grasps else None, frame, gripper, approach).sound
-    assert sound >= at_least
+    return sound
+
+
+@pytest.mark.parametrize("factor, approach, at_least", [(1.0, "camera", 15), (2.0, "camera", 14), (1.0, "table", 16)])
+def test_real_camera_frames_posted_with_their_intrinsics(sample_data, factor, approach, at_least):
+    # What a robot gets posting its frames with the intrinsics and no ROI: the square around the
+    # objects found in the depth at the training pixels per metre (roi=auto&size=auto), checks on.
+    # Measured: 16 of 19 sound top grasps at the frames' own resolution and 16 as a camera of twice
+    # the resolution sees them; the old default (the centred 224 x 224 square) 15 and 4: the bound at
+    # twice the resolution fails a default that fell back to the centred square. Checked and judged
+    # for the pose from above the table: 17 (16 with heights along the optical axis, as before).
+    assert sound_real_frames(sample_data, factor, with_intrinsics=True, approach=approach) >= at_least
 
 
 @pytest.mark.parametrize("factor, at_least", [(1.0, 13), (2.0, 11)])
@@ -189,19 +195,4 @@ def test_real_camera_frames_posted_without_their_intrinsics(sample_data, factor,
     # A client that sends no intrinsics gets roi=peak with the checks in pixels; judged with the
     # intrinsics. Measured: 15 of 19 at the frames' own resolution and 13 at twice it (its windows
     # scaled by the width over 640); fixed 224 and 320 windows gave 8 at twice the resolution.
-    from bench.realcam import judge, read_frames, resampled
-    from grasp.checks import Gripper
-    from service.pipeline import predict_checked
-    from service.runner import GraspRunner
-    from service.schemas import GraspOptions
-
-    root = sample_data / "realcam"
-    if not root.is_dir():
-        pytest.skip(f"{root} is not there")
-    runner, gripper = GraspRunner(ONNX, threads=1), Gripper()
-    sound = 0
-    for frame in read_frames(root):
-        frame = frame if factor == 1.0 else resampled(frame, factor)
-        result = predict_checked(runner, frame.rgb, frame.depth, GraspOptions(maps="none"), gripper)
-        sound += judge(result.grasps[0][0] if result.grasps else None, frame, gripper).sound
-    assert sound >= at_least
+    assert sound_real_frames(sample_data, factor, with_intrinsics=False) >= at_least
