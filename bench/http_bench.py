@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bench.report import HTTPX_CLIENT
-from bench.server import ServerProcess, resident_kib
+from bench.server import ServerProcess, cpu_and_faults, resident_kib
 from grasp.timing import summarize
 from service.schemas import MAPS_CHOICES
 from service.v2 import HEADER_LENGTH, MODEL_NAME
@@ -180,11 +180,16 @@ def run_http_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]], net
         runs = []
         for row, path, request in _runs(parts, network_input):
             label = f"http {row['input']} maps={row['maps']} c={row['concurrency']}"
+            cpu, faults = cpu_and_faults(server.pid)
             if row["client"] == SOCKET_CLIENT:
                 result = socket_requests(server.url + path, request, seconds)
             else:
                 result = asyncio.run(load_requests(server.url + path, request, row["concurrency"], seconds, label))
-            runs.append({**row, **result})
+            # Both loaders first send one untimed request per client.
+            served = result["requests"] + result["errors"] + row["concurrency"]
+            cpu_after, faults_after = cpu_and_faults(server.pid)
+            runs.append({**row, **result, "server_cpu_ms": (cpu_after - cpu) * 1000 / served,
+                         "server_faults": (faults_after - faults) / served})
         rss_kib = resident_kib(server.pid)
     return {"threads": threads, "workers": workers, "seconds_each": seconds, "server_rss_mib": rss_kib / 1024,
             "runs": runs}

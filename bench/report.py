@@ -56,9 +56,10 @@ def http_table(http: dict) -> str:
         latency = r.get("latency", {})
         rows.append([r["input"], r["maps"], _checks(r), r.get("client", HTTPX_CLIENT), r["concurrency"], r["requests"],
                      r["errors"], f"{r['per_s']:.1f}",
-                     *(f"{latency[k]:.1f}" if latency else "-" for k in ("median_ms", "p90_ms", "p99_ms"))])
+                     *(f"{latency[k]:.1f}" if latency else "-" for k in ("median_ms", "p90_ms", "p99_ms")),
+                     *(f"{r[k]:.1f}" if k in r else "-" for k in ("server_cpu_ms", "server_faults"))])
     return _table(["input", "maps", "checks", "client", "concurrency", "requests", "errors", "req/s", "median ms", "p90 ms",
-                   "p99 ms"], rows)
+                   "p99 ms", "server CPU ms / request", "server page faults / request"], rows)
 
 
 def _find(results: list[dict], arch: str, threads: int, runtime: str = ORT_RUNTIME) -> dict | None:

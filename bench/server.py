@@ -29,6 +29,13 @@ def resident_kib(pid: int) -> int:
     raise ValueError(f"no VmRSS line for process {pid}")
 
 
+def cpu_and_faults(pid: int) -> tuple[float, int]:
+    """The CPU seconds (user + system) a process has used and the minor page faults it has taken,
+    from /proc/PID/stat (fields 14-15 and 10)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), int(fields[7])
+
+
 class ServerProcess:
     """``with ServerProcess(model) as server: httpx.get(server.url + "/ready")``.
 

@@ -11,7 +11,6 @@ before anything listens.
 from __future__ import annotations
 
 import asyncio
-import ctypes
 import logging
 import os
 import re
@@ -83,19 +82,6 @@ def _cannot_listen(settings: Settings, reason: str) -> int:
     return 2
 
 
-def _return_freed_memory() -> None:
-    """glibc keeps freed blocks below its mmap threshold in its heaps, and raises that threshold (up
-    to 32 MB) each time a larger block is freed, so one 4096 x 4096 request left the process hundreds
-    of MB larger for good. A fixed threshold gives every large array its own mapping, unmapped when
-    freed."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-    except OSError:  # not glibc: its allocator is left as it is
-        return
-    m_mmap_threshold = -3  # mallopt's M_MMAP_THRESHOLD
-    libc.mallopt(m_mmap_threshold, 1 << 20)
-
-
 def raise_open_file_limit() -> int:
     """Every connection holds a file descriptor, and containers often start with a soft limit of
     1024 (hard limits are far higher): a client opening idle connections faster than the keep-alive
@@ -163,7 +149,6 @@ def main() -> int:
         _check_address(settings)
     except OSError as error:  # in use, not permitted, no such address
         return _cannot_listen(settings, error.strerror or str(error))
-    _return_freed_memory()
     raise_open_file_limit()
     server = grasp_server(create_app(settings, runner), settings)
     # One process; concurrency comes from the worker threads (CFFGN_WORKERS) and onnxruntime's own.

@@ -12,7 +12,6 @@ import json
 import secrets
 import time
 from contextlib import asynccontextmanager
-from functools import partial
 from typing import Annotated
 
 import anyio
@@ -38,6 +37,7 @@ from service.schemas import (ERROR_RESPONSES, GraspJSONRequest, GraspOptions, Gr
                              Health, ModelDetails, Readiness)
 from service.settings import REPO_ROOT, Settings
 from service.v2 import ProtocolError, model_router, protocol_error_response, server_router
+from service.workers import MemoryKeeper, run_in_worker
 
 API_KEY_HEADER = "X-API-Key"
 STATIC_DIR = REPO_ROOT / "service" / "static"  # the page at GET / (plain HTML + JS, no build step)
@@ -224,8 +224,8 @@ async def grasp(request: Request, query: Annotated[GraspParameters, Query()],
     """Send `rgb` and `depth` as multipart files (parameters in the query string), or as base64
     fields of a JSON body (parameters as fields). Pixel values come back in the image as sent."""
     rgb, depth, options = await _grasp_inputs(request, query)
-    work = partial(handle_grasp, runner, rgb, depth, options, settings.max_pixels, settings.gripper)
-    response = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
+    response = await run_in_worker(request, handle_grasp, runner, rgb, depth, options, settings.max_pixels,
+                                   settings.gripper)
     request.app.state.metrics.observe_grasp(response.timing_ms.model_dump(), len(response.grasps))
     return response
 
@@ -241,8 +241,7 @@ async def grasp_overlay(request: Request, query: Annotated[GraspParameters, Quer
     """The same inputs as POST /grasp; the answer is the colour image with the top `top_k` grasps
     drawn (opening sides green, jaws red, the best one's centre yellow)."""
     rgb, depth, options = await _grasp_inputs(request, query)
-    work = partial(_overlay_png, runner, rgb, depth, options, settings)
-    png = await anyio.to_thread.run_sync(work, limiter=request.app.state.limiter)
+    png = await run_in_worker(request, _overlay_png, runner, rgb, depth, options, settings)
     return Response(png, media_type="image/png")
 
 
@@ -307,6 +306,7 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
             app.state.runner = loaded
         elif not app.state.runner.warm:
             await anyio.to_thread.run_sync(app.state.runner.warm_up)
+        app.state.memory.settle()
         yield
 
     app = FastAPI(
@@ -323,6 +323,7 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     app.state.settings = settings
     app.state.runner = runner
     app.state.metrics = Metrics()
+    app.state.memory = MemoryKeeper(settings.memory_slack_mib << 20)
     app.include_router(router)
     app.include_router(server_router)
     app.include_router(model_router, dependencies=[Depends(require_api_key)])

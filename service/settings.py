@@ -2,7 +2,8 @@
 
 Variables: CFFGN_MODEL (ONNX file), CFFGN_THREADS (onnxruntime intra-op threads, 0 = one per core),
 CFFGN_WORKERS (requests decoded and run at once), CFFGN_QUEUE (requests admitted beyond those, waiting;
-more get 503), CFFGN_MAX_BODY_BYTES, CFFGN_MAX_PIXELS, CFFGN_API_KEY (unset: no key needed), HOST,
+more get 503), CFFGN_MAX_BODY_BYTES, CFFGN_MAX_PIXELS, CFFGN_MEMORY_SLACK_MIB (growth past the warm
+footprint before freed memory goes back to the system), CFFGN_API_KEY (unset: no key needed), HOST,
 PORT; the connection limits: CFFGN_MAX_CONNECTIONS (open at once; more wait to be accepted), and in
 seconds CFFGN_KEEP_ALIVE_TIMEOUT (idle connection, request headers included), CFFGN_READ_TIMEOUT (a
 stalled body), CFFGN_SHUTDOWN_TIMEOUT (SIGTERM to exit); the gripper
@@ -50,6 +51,8 @@ class Settings(BaseSettings):
     queue: int = env("CFFGN_QUEUE", 4, ge=0, le=1024)
     max_body_bytes: int = env("CFFGN_MAX_BODY_BYTES", 32 * 1024 * 1024, ge=1024)
     max_pixels: int = env("CFFGN_MAX_PIXELS", 4096 * 4096, ge=1)
+    # Growth past the warm footprint that freed memory may keep before it goes back to the system.
+    memory_slack_mib: int = env("CFFGN_MEMORY_SLACK_MIB", 256, ge=0, le=1 << 20)
     api_key: str | None = env("CFFGN_API_KEY", None)
     host: str = env("HOST", "127.0.0.1")
     port: int = env("PORT", 8000, ge=0, le=65535)

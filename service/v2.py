@@ -23,7 +23,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-import anyio
 import numpy as np
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
@@ -36,6 +35,7 @@ from grasp.imageio import metres_from_units
 from service.pipeline import grasp_response
 from service.runner import GraspRunner, PredictionError
 from service.schemas import ERROR_RESPONSES, GraspOptions
+from service.workers import run_in_worker
 
 MODEL_NAME = "cffgn"
 GRASPS_MODEL_NAME = "cffgn-grasps"
@@ -408,7 +408,7 @@ async def infer(request: Request, model_name: str) -> Response:
     served, runner = _model(request, model_name)
     body = await request.body()
     # Parsing a large JSON tensor takes as long as the network: a worker does it, not the event loop.
-    return await anyio.to_thread.run_sync(_answer, request, served, runner, body, limiter=request.app.state.limiter)
+    return await run_in_worker(request, _answer, request, served, runner, body)
 
 
 def _answer(request: Request, served: ServedModel, runner: GraspRunner, body: bytes) -> Response:

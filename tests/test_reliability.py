@@ -35,7 +35,7 @@ import pytest
 from bench.connections import open_sockets
 from bench.http_bench import load
 from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
-from bench.server import ServerProcess, resident_kib
+from bench.server import ServerProcess, cpu_and_faults, resident_kib
 from grasp.imageio import encode_image
 from service.__main__ import READ_BUFFER_BYTES, SHUTDOWN_MESSAGE, raise_open_file_limit
 from service.settings import Settings
@@ -303,6 +303,45 @@ def test_bounded_load_has_no_error_and_bounded_memory(server):
     assert result["requests"] >= 16
     assert after < before * 1.10, f"resident memory grew from {before} KiB to {after} KiB under load"
     assert_good(server.url)
+
+
+def _raw_frame(width: int, height: int) -> tuple[bytes, bytes, dict]:
+    """Raw rgb8 + 16UC1 frames of a box on a table, and their query parameters."""
+    rgb = np.random.default_rng(3).integers(0, 256, (height, width, 3), dtype=np.uint8)
+    depth = np.full((height, width), 800, np.uint16)
+    depth[height // 3:2 * height // 3, width // 3:2 * width // 3] = 750
+    return rgb.tobytes(), depth.tobytes(), {"rgb_encoding": "rgb8", "depth_encoding": "16UC1", "width": width,
+                                            "height": height, "maps": "none", "rotations": 1}
+
+
+def test_steady_requests_reuse_memory_and_a_large_one_gives_it_back(model, tmp_path):
+    """Frames of one size, one after another, fault in no fresh pages (a fixed 1 MB mmap threshold
+    cost about 1500 page faults a 640 x 480 raw frame); after a 2048 x 2048 frame the process is
+    back within the slack of its warm footprint, plus the request's own 21 MB body."""
+    slack_mib = 32
+    env = {"CFFGN_THREADS": "1", "CFFGN_MEMORY_SLACK_MIB": str(slack_mib)}
+    with ServerProcess(model.path, tmp_path / "server.log", env=env) as server, httpx.Client(timeout=120) as client:
+        def post(frame, **params) -> None:
+            rgb, depth, query = frame
+            response = client.post(server.url + "/grasp", files={"rgb": ("rgb", rgb), "depth": ("depth", depth)},
+                                   params={**query, **params})
+            assert response.status_code == 200, response.text
+
+        warm = resident_kib(server.pid) / 1024
+        small = _raw_frame(640, 480)
+        for _ in range(5):
+            post(small, roi="centre")
+        _, before = cpu_and_faults(server.pid)
+        for _ in range(20):
+            post(small, roi="centre")
+        faults = (cpu_and_faults(server.pid)[1] - before) / 20
+        large = _raw_frame(2048, 2048)
+        post(large, roi="0,0,2048,2048", size=1024)
+        after_large = resident_kib(server.pid) / 1024
+    body_mib = (len(large[0]) + len(large[1])) / (1 << 20)
+    print(json.dumps({"faults_per_request": faults, "warm_mib": round(warm), "after_large_mib": round(after_large)}))
+    assert faults < 100, f"{faults:.0f} page faults a request"
+    assert after_large < warm + slack_mib + body_mib + 16, (warm, after_large)
 
 
 # ----------------------------------------------------------------- faults
