@@ -1,10 +1,11 @@
 """Prometheus metrics, one registry per app (no process-global state): requests by route and
-status, request latency per route, and the latency of each processing stage of POST /grasp."""
+status, request latency per route, the latency of each processing stage of POST /grasp, and the
+process's resident memory with the trims that gave freed memory back (service/workers.py)."""
 from __future__ import annotations
 
 import time
 
-from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 from service.schemas import STAGES
@@ -27,6 +28,9 @@ class Metrics:
         self.stages = Histogram("cffgn_stage_latency_seconds", "POST /grasp latency of each processing stage.",
                                 ["stage"], buckets=LATENCY_BUCKETS, registry=self.registry)
         self.grasps = Counter("cffgn_grasps", "Grasps returned.", registry=self.registry)
+        self.memory_trims = Counter("cffgn_memory_trims", "Times freed memory went back to the system after a "
+                                    "request (the process past its slack).", registry=self.registry)
+        self.resident = Gauge("cffgn_resident_memory_bytes", "Resident memory of the process.", registry=self.registry)
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
         method = method if method in METHODS else OTHER_METHOD

@@ -40,16 +40,16 @@ def glibc_trim() -> None:
 
 
 class MemoryKeeper:
-    """``settle()`` once warm, ``after_request()`` after each request's work (on its worker thread).
-    Without /proc nothing is counted and nothing trimmed."""
+    """``settle()`` once warm, ``after_request()`` after each request's work (on its worker thread);
+    ``on_trim`` is called after each trim. Without /proc nothing is counted and nothing trimmed."""
 
-    def __init__(self, slack_bytes: int, resident: Callable[[], int] = resident_bytes,
-                 trim: Callable[[], object] = glibc_trim):
+    def __init__(self, slack_bytes: int, on_trim: Callable[[], object] = lambda: None,
+                 resident: Callable[[], int] = resident_bytes, trim: Callable[[], object] = glibc_trim):
         self.slack_bytes = slack_bytes
+        self.on_trim = on_trim
         self._resident = resident
         self._trim = trim
         self.settled_bytes: int | None = None
-        self.trims = 0
 
     def settle(self) -> None:
         """The footprint when warm: what the slack is counted from."""
@@ -61,7 +61,12 @@ class MemoryKeeper:
         resident = self._measure()
         if resident is not None and resident > self.settled_bytes + self.slack_bytes:
             self._trim()
-            self.trims += 1
+            self.on_trim()
+
+    def resident_bytes(self) -> float:
+        """The process's resident size now (NaN without /proc)."""
+        measured = self._measure()
+        return float("nan") if measured is None else float(measured)
 
     def _measure(self) -> int | None:
         try:

@@ -338,10 +338,13 @@ def test_steady_requests_reuse_memory_and_a_large_one_gives_it_back(model, tmp_p
         large = _raw_frame(2048, 2048)
         post(large, roi="0,0,2048,2048", size=1024)
         after_large = resident_kib(server.pid) / 1024
+        metrics = client.get(server.url + "/metrics").text
+    trims = float(next(line.split()[-1] for line in metrics.splitlines() if line.startswith("cffgn_memory_trims_total ")))
     body_mib = (len(large[0]) + len(large[1])) / (1 << 20)
     print(json.dumps({"faults_per_request": faults, "warm_mib": round(warm), "after_large_mib": round(after_large)}))
     assert faults < 100, f"{faults:.0f} page faults a request"
     assert after_large < warm + slack_mib + body_mib + 16, (warm, after_large)
+    assert trims >= 1  # and /metrics says so
 
 
 # ----------------------------------------------------------------- faults

@@ -405,6 +405,10 @@ def test_metrics_count_requests_by_route_and_status(model_path, runner, scene):
     for stage in ("decode", "preprocess", "inference", "postprocess", "total"):
         assert f'cffgn_stage_latency_seconds_count{{stage="{stage}"}} 1.0' in text
     assert "route=\"/health\"" not in text  # one registry per app, nothing shared
+    resident = float(next(line.split()[-1] for line in text.splitlines()
+                          if line.startswith("cffgn_resident_memory_bytes ")))
+    assert 10e6 < resident < 100e9  # this process's own size, read at the scrape
+    assert "cffgn_memory_trims_total 0.0" in text  # a small request leaves nothing to give back
 
 
 def test_lifespan_loads_and_warms_the_model(model_path):

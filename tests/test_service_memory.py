@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import textwrap
@@ -33,7 +34,8 @@ class Process:
 
 def test_trims_only_past_the_slack_over_the_warm_footprint():
     process = Process(100 * MIB)
-    keeper = MemoryKeeper(64 * MIB, resident=process.read, trim=process.trim)
+    told = []
+    keeper = MemoryKeeper(64 * MIB, on_trim=lambda: told.append(1), resident=process.read, trim=process.trim)
     process.resident = 500 * MIB
     keeper.after_request()  # not settled yet (warming up): nothing to count from
     assert process.trims == 0
@@ -43,7 +45,8 @@ def test_trims_only_past_the_slack_over_the_warm_footprint():
         process.resident = resident
         keeper.after_request()
         assert process.trims == trims, resident // MIB
-    assert keeper.trims == 2
+    assert len(told) == 2  # the metrics' counter hears of each
+    assert keeper.resident_bytes() == 100 * MIB
 
 
 def test_without_proc_nothing_is_counted_or_trimmed():
@@ -55,6 +58,7 @@ def test_without_proc_nothing_is_counted_or_trimmed():
     keeper.settle()
     keeper.after_request()
     assert trims == [] and keeper.settled_bytes is None
+    assert math.isnan(keeper.resident_bytes())  # the gauge says "unknown", not 0
 
 
 def test_the_slack_setting_is_in_mib_and_bounded():
@@ -70,7 +74,8 @@ def test_glibc_keeps_freed_heap_blocks_until_the_keeper_trims():
     script = textwrap.dedent("""
         import json
         from service.workers import MemoryKeeper, resident_bytes
-        keeper = MemoryKeeper(0)
+        trims = []
+        keeper = MemoryKeeper(0, on_trim=lambda: trims.append(1))
         keeper.settle()
         blocks = [bytearray(64 * 1024) for _ in range(3200)]
         grown = resident_bytes()
@@ -79,7 +84,7 @@ def test_glibc_keeps_freed_heap_blocks_until_the_keeper_trims():
         freed = resident_bytes()
         keeper.after_request()
         print(json.dumps({"settled": keeper.settled_bytes, "grown": grown, "freed": freed,
-                          "trimmed": resident_bytes(), "trims": keeper.trims}))
+                          "trimmed": resident_bytes(), "trims": len(trims)}))
     """)
     run = subprocess.run([sys.executable, "-c", script], cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr
