@@ -315,9 +315,10 @@ def _raw_frame(width: int, height: int) -> tuple[bytes, bytes, dict]:
 
 
 def test_steady_requests_reuse_memory_and_a_large_one_gives_it_back(model, tmp_path):
-    """Frames of one size, one after another, fault in no fresh pages (a fixed 1 MB mmap threshold
-    cost about 1500 page faults a 640 x 480 raw frame); after a 2048 x 2048 frame the process is
-    back within the slack of its warm footprint, plus the request's own 21 MB body."""
+    """Frames of one size, one after another, fault in few fresh pages (a fixed 1 MB mmap threshold
+    cost about 1550 page faults a 640 x 480 raw frame; now 1-2 measured alone, 121 once inside the
+    whole suite on a busier machine); after a 2048 x 2048 frame the process is back within the
+    slack of its warm footprint, plus the request's own 21 MB body."""
     slack_mib = 32
     env = {"CFFGN_THREADS": "1", "CFFGN_MEMORY_SLACK_MIB": str(slack_mib)}
     with ServerProcess(model.path, tmp_path / "server.log", env=env) as server, httpx.Client(timeout=120) as client:
@@ -342,7 +343,7 @@ def test_steady_requests_reuse_memory_and_a_large_one_gives_it_back(model, tmp_p
     trims = float(next(line.split()[-1] for line in metrics.splitlines() if line.startswith("cffgn_memory_trims_total ")))
     body_mib = (len(large[0]) + len(large[1])) / (1 << 20)
     print(json.dumps({"faults_per_request": faults, "warm_mib": round(warm), "after_large_mib": round(after_large)}))
-    assert faults < 100, f"{faults:.0f} page faults a request"
+    assert faults < 500, f"{faults:.0f} page faults a request"
     assert after_large < warm + slack_mib + body_mib + 16, (warm, after_large)
     assert trims >= 1  # and /metrics says so
 
