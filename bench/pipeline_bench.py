@@ -7,8 +7,10 @@ four test-time rotations (``rotations=4``), with the ROI found around the object
 defaults (``roi=auto&size=auto``, ``rotations=auto``)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
+from bench.server import cpu_and_faults
 from grasp.timing import summarize, time_calls
 from service.pipeline import handle_grasp
 from service.runner import GraspRunner
@@ -44,8 +46,11 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
             last["answer"] = handle_grasp(runner, rgb, depth, options, max_pixels)
             stages.append(last["answer"].timing_ms.model_dump())
 
+        _, faults = cpu_and_faults(os.getpid())
         wall = time_calls(once, runs, warmup, f"pipeline {kind} maps={maps} checks={checks} rotations={rotations} "
                                               f"roi={roi or 'default'}")
+        # Fresh pages this process faulted in per call (warm-up calls counted): heap reuse, not timing.
+        faults = (cpu_and_faults(os.getpid())[1] - faults) / (runs + warmup)
         timed = stages[warmup:]
         answer = last["answer"]  # what ran: rotations=auto and the defaults resolved
         results.append({
@@ -55,6 +60,7 @@ def run_pipeline_bench(model: Path, parts: dict[str, tuple[bytes, bytes, dict]],
             "threads": threads,
             "wall": summarize(wall),
             "stages": {s: summarize([t[s] for t in timed]) for s in STAGES},
+            "page_faults": faults,
             "samples_ms": [round(v, 3) for v in wall],
         })
     return results

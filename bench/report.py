@@ -45,9 +45,9 @@ def _checks(row: dict) -> str:
 def pipeline_table(results: list[dict]) -> str:
     rows = [[r["input"], r["maps"], _checks(r), r.get("rotations", 1), r.get("roi", "centre"), r.get("network_size", "-"),
              r["threads"], *(f"{r['stages'][s]['median_ms']:.2f}" for s in STAGES), f"{r['wall']['p90_ms']:.2f}",
-             f"{r['wall']['p99_ms']:.2f}"] for r in results]
+             f"{r['wall']['p99_ms']:.2f}", f"{r['page_faults']:.1f}" if "page_faults" in r else "-"] for r in results]
     return _table(["input", "maps", "checks", "rotations", "roi", "network size", "threads", *STAGES[:-1],
-                   f"{STAGES[-1]} (median ms)", "p90 ms", "p99 ms"], rows)
+                   f"{STAGES[-1]} (median ms)", "p90 ms", "p99 ms", "page faults / call"], rows)
 
 
 def http_table(http: dict) -> str:

@@ -71,6 +71,7 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
     assert camera["network_size"] != 224 and camera["network_size"] % 32 == 0  # size=auto, not the default 224
     for row in report["pipeline"]:
         assert row["stages"]["total"]["median_ms"] >= row["stages"]["inference"]["median_ms"] > 0
+        assert row["page_faults"] >= 0
     raw = {p["checks"]: p for p in report["pipeline"]
            if p["input"] == "raw" and p["rotations"] == 1 and p["roi"] == "centre"}
     png = report["pipeline"][0]
