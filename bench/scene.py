@@ -47,7 +47,9 @@ def camera_frame(seed: int = SCENE_SEED, index: int = SCENE_INDEX) -> tuple[np.n
     return scene.rgb, z.astype(np.float32), Intrinsics(camera.fx, camera.fy, camera.cx, camera.cy)
 
 
-def _raw(rgb: np.ndarray, depth: np.ndarray) -> tuple[bytes, bytes, dict]:
+def raw_parts(rgb: np.ndarray, depth: np.ndarray) -> tuple[bytes, bytes, dict]:
+    """``rgb`` (uint8) and ``depth`` (metres) as POST /grasp's raw rgb8 + 16UC1 parts, and the
+    parameters that describe them."""
     height, width = depth.shape
     return (np.ascontiguousarray(rgb).tobytes(), depth_units(depth).astype("<u2").tobytes(),
             {"rgb_encoding": "rgb8", "depth_encoding": "16UC1", "width": width, "height": height})
@@ -60,11 +62,11 @@ def request_parts(rgb: np.ndarray, depth: np.ndarray, frame=None) -> dict[str, t
     parts = {
         "png+png16": (encode_rgb(rgb), encode_depth_png(depth), {}),
         "jpeg+png16": (encode_rgb(rgb, ".jpg", (cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY)), encode_depth_png(depth), {}),
-        "raw": _raw(rgb, depth),
+        "raw": raw_parts(rgb, depth),
     }
     if frame is not None:
         frame_rgb, z, k = frame
-        rgb_part, depth_part, params = _raw(frame_rgb, z)
+        rgb_part, depth_part, params = raw_parts(frame_rgb, z)
         parts["raw+camera"] = (rgb_part, depth_part, {**params, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy})
     return parts
 

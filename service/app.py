@@ -324,7 +324,7 @@ def create_app(settings: Settings | None = None, runner: GraspRunner | None = No
     app.state.runner = runner
     app.state.metrics = Metrics()
     app.state.memory = MemoryKeeper(settings.memory_slack_mib << 20, on_trim=app.state.metrics.memory_trims.inc)
-    app.state.metrics.resident.set_function(app.state.memory.resident_bytes)
+    app.state.metrics.resident.set_function(app.state.memory.resident_now)
     app.include_router(router)
     app.include_router(server_router)
     app.include_router(model_router, dependencies=[Depends(require_api_key)])

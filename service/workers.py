@@ -63,8 +63,8 @@ class MemoryKeeper:
             self._trim()
             self.on_trim()
 
-    def resident_bytes(self) -> float:
-        """The process's resident size now (NaN without /proc)."""
+    def resident_now(self) -> float:
+        """The process's resident size in bytes now (NaN without /proc): the metrics' gauge."""
         measured = self._measure()
         return float("nan") if measured is None else float(measured)
 

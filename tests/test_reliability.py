@@ -34,7 +34,7 @@ import pytest
 
 from bench.connections import open_sockets
 from bench.http_bench import load
-from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB
+from bench.scene import EXAMPLE_DEPTH, EXAMPLE_DIR, EXAMPLE_RGB, raw_parts
 from bench.server import ServerProcess, cpu_and_faults, resident_kib
 from grasp.imageio import encode_image
 from service.__main__ import READ_BUFFER_BYTES, SHUTDOWN_MESSAGE, raise_open_file_limit
@@ -42,6 +42,7 @@ from service.settings import Settings
 from tests.support.paths import REPO_ROOT
 from tests.support.reliability import (artifacts_dir, jpeg_file, png_bytes, png_file, repeated_scans,
                                        service_model, tiff_declaring, tiff_with_a_second_size)
+from tests.support.service import metric_value
 
 LONG = os.environ.get("CFFGN_RELIABILITY") == "long"
 LOAD_SECONDS = 60.0 if LONG else 10.0
@@ -308,10 +309,9 @@ def test_bounded_load_has_no_error_and_bounded_memory(server):
 def _raw_frame(width: int, height: int) -> tuple[bytes, bytes, dict]:
     """Raw rgb8 + 16UC1 frames of a box on a table, and their query parameters."""
     rgb = np.random.default_rng(3).integers(0, 256, (height, width, 3), dtype=np.uint8)
-    depth = np.full((height, width), 800, np.uint16)
-    depth[height // 3:2 * height // 3, width // 3:2 * width // 3] = 750
-    return rgb.tobytes(), depth.tobytes(), {"rgb_encoding": "rgb8", "depth_encoding": "16UC1", "width": width,
-                                            "height": height, "maps": "none", "rotations": 1}
+    depth = np.full((height, width), 0.8, np.float32)
+    depth[height // 3:2 * height // 3, width // 3:2 * width // 3] = 0.75
+    return raw_parts(rgb, depth)
 
 
 def test_steady_requests_reuse_memory_and_a_large_one_gives_it_back(model, tmp_path):
@@ -325,7 +325,7 @@ def test_steady_requests_reuse_memory_and_a_large_one_gives_it_back(model, tmp_p
         def post(frame, **params) -> None:
             rgb, depth, query = frame
             response = client.post(server.url + "/grasp", files={"rgb": ("rgb", rgb), "depth": ("depth", depth)},
-                                   params={**query, **params})
+                                   params={**query, "maps": "none", "rotations": 1, **params})
             assert response.status_code == 200, response.text
 
         warm = resident_kib(server.pid) / 1024
@@ -340,7 +340,7 @@ def test_steady_requests_reuse_memory_and_a_large_one_gives_it_back(model, tmp_p
         post(large, roi="0,0,2048,2048", size=1024)
         after_large = resident_kib(server.pid) / 1024
         metrics = client.get(server.url + "/metrics").text
-    trims = float(next(line.split()[-1] for line in metrics.splitlines() if line.startswith("cffgn_memory_trims_total ")))
+    trims = metric_value(metrics, "cffgn_memory_trims_total")
     body_mib = (len(large[0]) + len(large[1])) / (1 << 20)
     print(json.dumps({"faults_per_request": faults, "warm_mib": round(warm), "after_large_mib": round(after_large)}))
     assert faults < 500, f"{faults:.0f} page faults a request"
@@ -445,7 +445,7 @@ def test_metrics_labels_stay_bounded_and_grasps_are_counted(server):
         return httpx.get(server.url + "/metrics").text
 
     def grasps_total(text: str) -> float:
-        return float(next(line.split()[-1] for line in text.splitlines() if line.startswith("cffgn_grasps_total ")))
+        return metric_value(text, "cffgn_grasps_total")
 
     before = metrics()
     with httpx.Client() as client:

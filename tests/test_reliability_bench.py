@@ -84,7 +84,7 @@ def test_quick_bench_writes_tables_json_and_plot(tmp_path_factory, tmp_path):
         ("v2-binary", "none", False, 1, "httpx"), ("v2-binary", "none", False, 4, "httpx"),
         ("raw", "none", False, 1, "socket")]
     assert all(r["errors"] == 0 and r["requests"] > 0 for r in runs), runs
-    # The server's own cost per request, from /proc: some CPU, and no fresh pages once warm.
+    # The server's own cost per request, from /proc: some CPU, and a count of the pages it faulted in.
     assert all(r["server_cpu_ms"] > 0 and r["server_faults"] >= 0 for r in runs), runs
     assert "server page faults / request" in result.stdout
     assert report["models"][0].startswith(f"cffgn: {model.path.name} (")  # the file, not a machine path

@@ -24,7 +24,7 @@ from service.app import create_app
 from service.runner import GraspRunner
 from service.settings import Settings
 from tests.support.service import (MODEL_ANGLE, MODEL_WIDTH, controlled_model_path, decode_map, depth_png,
-                                        depth_tiff, disc_scene, jpeg, npy, png)
+                                        depth_tiff, disc_scene, jpeg, metric_value, npy, png)
 
 CENTRE = (400, 260)          # the disc's centre in the 640 x 480 scene
 ROI = "300,180,200,150"       # around it, not centred, not square
@@ -405,8 +405,7 @@ def test_metrics_count_requests_by_route_and_status(model_path, runner, scene):
     for stage in ("decode", "preprocess", "inference", "postprocess", "total"):
         assert f'cffgn_stage_latency_seconds_count{{stage="{stage}"}} 1.0' in text
     assert "route=\"/health\"" not in text  # one registry per app, nothing shared
-    resident = float(next(line.split()[-1] for line in text.splitlines()
-                          if line.startswith("cffgn_resident_memory_bytes ")))
+    resident = metric_value(text, "cffgn_resident_memory_bytes")
     assert 10e6 < resident < 100e9  # this process's own size, read at the scrape
     assert "cffgn_memory_trims_total 0.0" in text  # a small request leaves nothing to give back
 

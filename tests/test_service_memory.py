@@ -46,7 +46,7 @@ def test_trims_only_past_the_slack_over_the_warm_footprint():
         keeper.after_request()
         assert process.trims == trims, resident // MIB
     assert len(told) == 2  # the metrics' counter hears of each
-    assert keeper.resident_bytes() == 100 * MIB
+    assert keeper.resident_now() == 100 * MIB
 
 
 def test_without_proc_nothing_is_counted_or_trimmed():
@@ -58,7 +58,7 @@ def test_without_proc_nothing_is_counted_or_trimmed():
     keeper.settle()
     keeper.after_request()
     assert trims == [] and keeper.settled_bytes is None
-    assert math.isnan(keeper.resident_bytes())  # the gauge says "unknown", not 0
+    assert math.isnan(keeper.resident_now())  # the gauge says "unknown", not 0
 
 
 def test_the_slack_setting_is_in_mib_and_bounded():

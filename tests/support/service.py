@@ -107,6 +107,11 @@ def npy(array: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
+def metric_value(text: str, name: str) -> float:
+    """The value of the unlabelled series ``name`` in Prometheus text ``text``."""
+    return float(next(line.split()[-1] for line in text.splitlines() if line.startswith(name + " ")))
+
+
 def decode_map(maps: dict, name: str) -> np.ndarray:
     """What a client does with numpy alone."""
     import base64
